@@ -1,0 +1,50 @@
+"""jaxshade: a differentiable shader executor in JAX.
+
+Shaders are written in Python as graphs, in the manner of Minko's ActionScript shaders;
+jaxshade compiles each graph into JAX functions evaluated per vertex and per pixel by a
+binned, jit-compiled triangle rasterizer, so every image is differentiable with respect to
+every named parameter.
+"""
+
+import os as _os
+
+
+# In a source checkout, `effects/` and `fit/` sit beside this package; an installed wheel
+# has them inside it. Either way they import as `jaxshade.effects` and `jaxshade.fit`.
+_root = _os.path.dirname(_os.path.dirname(_os.path.abspath(__file__)))
+if not _os.path.isdir(_os.path.join(__path__[0], "effects")) and _os.path.isfile(
+    _os.path.join(_root, "effects", "__init__.py")
+):
+    __path__.append(_root)
+
+from . import meshes as meshes, sl as sl  # noqa: E402
+from ._animate import animate as animate  # noqa: E402
+from ._antialias import antialias as antialias  # noqa: E402
+from ._camera import Camera as Camera  # noqa: E402
+from ._compile import Program as Program  # noqa: E402
+from ._errors import JaxshadeError as JaxshadeError, ShaderGraphError as ShaderGraphError  # noqa: E402
+from ._image import load_image as load_image, save_gif as save_gif, save_image as save_image  # noqa: E402
+from ._mesh import Mesh as Mesh  # noqa: E402
+from ._obj import load_obj as load_obj  # noqa: E402
+from ._raster import Rast as Rast, barycentrics as barycentrics, rasterize as rasterize  # noqa: E402
+from ._render import evaluate_vertices as evaluate_vertices, render as render  # noqa: E402
+from ._shader import Shader as Shader  # noqa: E402
+from ._texture import construct_mip as construct_mip, texture as texture  # noqa: E402
+from ._vertex import (  # noqa: E402
+    VertexComponent as VertexComponent,
+    VertexFormat as VertexFormat,
+    VertexIterator as VertexIterator,
+    VertexStream as VertexStream,
+)
+
+
+__version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    # `jaxshade.effects` and `jaxshade.fit` load lazily: the core never imports them.
+    if name in ("effects", "fit"):
+        import importlib
+
+        return importlib.import_module(f"jaxshade.{name}")
+    raise AttributeError(f"module 'jaxshade' has no attribute {name!r}")

@@ -1,0 +1,59 @@
+"""Animation: frames rendered over time as a `jax.vmap`, in batches with a progress bar."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._render import render
+
+
+def animate(
+    shader,
+    mesh,
+    camera=None,
+    *,
+    size=(192, 192),
+    frames: int = 24,
+    fps: float = 12.0,
+    start: float = 0.0,
+    params=None,
+    batch: int = 8,
+    progress: bool = True,
+    **render_kwargs,
+) -> np.ndarray:
+    """Render `frames` frames at times start + i / fps (seconds).
+
+    The frames go through one `jax.vmap` over time, `batch` frames at a time (one
+    compilation; the batches drive the progress bar). Render keywords pass through; an
+    effect's own `default_camera()` / `render_kwargs()` are used when it has them.
+
+    **Returns:** (frames, H, W, 4) float32 NumPy array.
+    """
+    if int(frames) != frames or frames < 1:
+        raise ValueError(f"`frames` must be a positive int, got {frames!r}")
+    if not fps > 0:
+        raise ValueError(f"`fps` must be > 0, got {fps!r}")
+    kw = dict(getattr(shader, "render_kwargs", dict)())
+    kw.update(render_kwargs)
+    kw.pop("time", None)
+    if camera is None and hasattr(shader, "default_camera"):
+        camera = shader.default_camera(aspect=size[0] / size[1])
+    batch = max(1, min(int(batch), int(frames)))
+    times = start + np.arange(int(frames)) / float(fps)
+    padded = np.concatenate([times, np.full((-len(times)) % batch, times[-1])])
+
+    @jax.jit
+    def run(ts):
+        return jax.vmap(lambda t: render(shader, mesh, camera, size, params, time=t, **kw))(ts)
+
+    out = []
+    chunks = range(0, len(padded), batch)
+    if progress:
+        from tqdm import tqdm
+
+        chunks = tqdm(chunks, desc="animate", unit="batch", total=len(padded) // batch)
+    for i in chunks:
+        out.append(np.asarray(run(jnp.asarray(padded[i : i + batch], jnp.float32))))
+    return np.concatenate(out)[: len(times)]

@@ -1,0 +1,172 @@
+"""Cameras: perspective (`Camera.look_at`) and orthographic (`Camera.orthographic`).
+
+A camera is a JAX pytree of arrays, so it can be traced, differentiated and batched with
+`jax.vmap` (eye positions, fields of view...). It only produces matrices; the rasterizer
+knows nothing of cameras.
+
+Matrices are returned in the usual column-vector convention (clip = P @ V @ p); the
+shader built-ins use Minko's row-vector convention, i.e. their transposes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def _concrete(x) -> np.ndarray | None:
+    try:
+        return np.asarray(x, dtype=np.float64)
+    except (TypeError, jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return None
+
+
+def _vec3(name: str, v) -> jax.Array:
+    arr = jnp.asarray(v, jnp.float32)
+    if arr.shape != (3,):
+        raise ValueError(f"Camera: `{name}` must be 3 numbers (x, y, z), got shape {arr.shape}")
+    return arr
+
+
+def _check(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ValueError(msg)
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Camera:
+    """A look-at camera. Build it with `Camera.look_at` or `Camera.orthographic`.
+
+    Fields: `eye`, `target`, `up` (3,) float32 world positions / direction; `fov_y` ()
+    vertical field of view in degrees (perspective); `width` () height of the view
+    volume in world units (orthographic; the width is `width * aspect`); `aspect`,
+    `near`, `far` (); `ortho` a static bool.
+    """
+
+    eye: jax.Array
+    target: jax.Array
+    up: jax.Array
+    fov_y: jax.Array
+    aspect: jax.Array
+    near: jax.Array
+    far: jax.Array
+    width: jax.Array
+    ortho: bool = field(default=False, metadata=dict(static=True))
+
+    @classmethod
+    def look_at(
+        cls,
+        eye=(0.0, 0.0, 3.0),
+        target=(0.0, 0.0, 0.0),
+        up=(0.0, 1.0, 0.0),
+        fov_y: float = 45.0,
+        aspect: float = 1.0,
+        near: float = 0.1,
+        far: float = 100.0,
+    ) -> Camera:
+        """A perspective camera at `eye` looking at `target` (`fov_y` in degrees)."""
+        cam = cls(
+            _vec3("eye", eye), _vec3("target", target), _vec3("up", up),
+            jnp.asarray(fov_y, jnp.float32), jnp.asarray(aspect, jnp.float32),
+            jnp.asarray(near, jnp.float32), jnp.asarray(far, jnp.float32),
+            jnp.asarray(2.0, jnp.float32), False,
+        )  # fmt: skip
+        cam._validate()
+        return cam
+
+    @classmethod
+    def orthographic(
+        cls,
+        eye=(0.0, 0.0, 3.0),
+        target=(0.0, 0.0, 0.0),
+        up=(0.0, 1.0, 0.0),
+        width: float = 2.0,
+        aspect: float = 1.0,
+        near: float = 0.1,
+        far: float = 100.0,
+    ) -> Camera:
+        """An orthographic camera; the view volume is `width*aspect` x `width` wide."""
+        cam = cls(
+            _vec3("eye", eye), _vec3("target", target), _vec3("up", up),
+            jnp.asarray(45.0, jnp.float32), jnp.asarray(aspect, jnp.float32),
+            jnp.asarray(near, jnp.float32), jnp.asarray(far, jnp.float32),
+            jnp.asarray(width, jnp.float32), True,
+        )  # fmt: skip
+        cam._validate()
+        return cam
+
+    def _validate(self) -> None:
+        vals = {k: _concrete(getattr(self, k)) for k in ("fov_y", "aspect", "near", "far")}
+        vals["width"] = _concrete(self.width)
+        if any(v is None for v in vals.values()):
+            return  # traced: checked by the caller's concrete call
+        fov, aspect, near, far, width = (float(vals[k]) for k in vals)
+        _check(
+            self.ortho or 0.0 < fov < 180.0,
+            f"Camera: `fov_y` must be in (0, 180) degrees, got {fov}",
+        )
+        _check(aspect > 0, f"Camera: `aspect` must be > 0, got {aspect}")
+        _check(
+            self.ortho or near > 0,
+            f"Camera: `near` must be > 0 for a perspective camera, got {near}",
+        )
+        _check(far > near, f"Camera: `far` ({far}) must be greater than `near` ({near})")
+        _check(not self.ortho or width > 0, f"Camera: `width` must be > 0, got {width}")
+        eye, target, up = (_concrete(x) for x in (self.eye, self.target, self.up))
+        if eye is not None and target is not None and up is not None:
+            fwd = target - eye
+            _check(np.linalg.norm(fwd) > 0, "Camera: `eye` and `target` must differ")
+            _check(
+                np.linalg.norm(np.cross(fwd, up)) > 1e-9 * np.linalg.norm(fwd),
+                "Camera: `up` must not be parallel to the view direction (target - eye)",
+            )
+
+    # Matrices (column-vector convention) --------------------------------------------
+    def view_matrix(self) -> jax.Array:
+        """(4, 4) float32 world -> view (camera looks down -z, y up)."""
+        f = self.target - self.eye
+        f = f / jnp.linalg.norm(f)
+        s = jnp.cross(f, self.up)
+        s = s / jnp.linalg.norm(s)
+        u = jnp.cross(s, f)
+        rot = jnp.stack([s, u, -f])
+        top = jnp.concatenate([rot, -(rot @ self.eye)[:, None]], axis=1)
+        return jnp.concatenate([top, jnp.array([[0.0, 0.0, 0.0, 1.0]])], axis=0)
+
+    def projection_matrix(self) -> jax.Array:
+        """(4, 4) float32 view -> clip, OpenGL conventions (z_ndc in [-1, 1])."""
+        n, fa = self.near, self.far
+        if self.ortho:
+            h = self.width / 2.0
+            w = h * self.aspect
+            return jnp.array(
+                [
+                    [1.0 / w, 0.0, 0.0, 0.0],
+                    [0.0, 1.0 / h, 0.0, 0.0],
+                    [0.0, 0.0, -2.0 / (fa - n), -(fa + n) / (fa - n)],
+                    [0.0, 0.0, 0.0, 1.0],
+                ]
+            )
+        t = 1.0 / jnp.tan(jnp.deg2rad(self.fov_y) / 2.0)
+        return jnp.array(
+            [
+                [t / self.aspect, 0.0, 0.0, 0.0],
+                [0.0, t, 0.0, 0.0],
+                [0.0, 0.0, -(fa + n) / (fa - n), -2.0 * fa * n / (fa - n)],
+                [0.0, 0.0, -1.0, 0.0],
+            ]
+        )
+
+    def world_to_clip(self) -> jax.Array:
+        """(4, 4) float32 projection @ view."""
+        return self.projection_matrix() @ self.view_matrix()
+
+    @property
+    def direction(self) -> jax.Array:
+        """(3,) float32 unit view direction in world space."""
+        f = self.target - self.eye
+        return f / jnp.linalg.norm(f)

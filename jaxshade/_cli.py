@@ -1,0 +1,273 @@
+"""The `jaxshade` command line: effects, render, demo, animate, fit, bench.
+
+Unknown effect, parameter or mesh names exit with status 2 and list the valid names.
+`jaxshade.effects` and `jaxshade.fit` are imported lazily, inside the subcommands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import html
+import os
+import sys
+import time as _time
+from collections.abc import Sequence
+
+
+class UsageError(Exception):
+    """A bad name or value on the command line (exit status 2)."""
+
+
+def _effects():
+    from jaxshade import effects
+
+    return effects
+
+
+def _get_effect(name: str):
+    fx = _effects()
+    if name not in fx.names():
+        raise UsageError(f"unknown effect {name!r}; valid effects: {', '.join(fx.names())}")
+    return fx.get(name)
+
+
+def _parse_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--size must look like 256x256, got {text!r}") from None
+    if w <= 0 or h <= 0 or w > 16384 or h > 16384:
+        raise UsageError(f"--size must be between 1x1 and 16384x16384, got {text!r}")
+    return w, h
+
+
+def _parse_params(items: Sequence[str] | None, shader) -> dict:
+    from ._ops import canonical_name
+
+    valid = shader.parameters
+    out = {}
+    for item in items or ():
+        if "=" not in item:
+            raise UsageError(f"--param must be NAME=VALUE, got {item!r}")
+        name, text = item.split("=", 1)
+        key = canonical_name(name)
+        if key not in valid:
+            raise UsageError(
+                f"unknown parameter {name!r}; valid parameters: {', '.join(sorted(valid))}"
+            )
+        try:
+            vals = [float(v) for v in text.replace(" ", "").split(",") if v]
+        except ValueError:
+            raise UsageError(f"--param {name}: {text!r} is not a number or a list") from None
+        size = len(valid[key]) if isinstance(valid[key], tuple) else 1
+        if len(vals) != size:
+            raise UsageError(f"--param {name} needs {size} number(s), got {len(vals)}")
+        out[key] = vals[0] if size == 1 else tuple(vals)
+    return out
+
+
+def _mesh(spec: str | None, effect):
+    from . import _obj, meshes
+
+    if spec is None:
+        return effect.prepare_mesh(effect.default_mesh())
+    if os.path.splitext(spec)[1].lower() == ".obj" or os.path.exists(spec):
+        if not os.path.exists(spec):
+            raise UsageError(f"mesh file {spec!r} does not exist")
+        return effect.prepare_mesh(_obj.load_obj(spec))
+    name = spec.replace("-", "_")
+    if name not in meshes.names():
+        raise UsageError(
+            f"unknown mesh {spec!r}; valid meshes: {', '.join(meshes.names())} or a .obj path"
+        )
+    return effect.prepare_mesh(meshes.get(name))
+
+
+def _render_effect(effect, mesh, size, params, t=None):
+    from . import _render
+
+    kw = dict(effect.render_kwargs())
+    if t is not None:
+        kw["time"] = t
+    cam = effect.default_camera(aspect=size[0] / size[1])
+    return _render.render(effect, mesh, cam, size, params=params, **kw)
+
+
+# --------------------------------------------------------------------------------------
+
+
+def cmd_effects(args) -> int:
+    fx = _effects()
+    for name in fx.names():
+        e = fx.get(name)
+        print(f"{name}: {getattr(e, 'description', '')}")
+        for p, info in e.parameter_info.items():
+            kind = "int" if info.integer else f"float{'' if info.size == 1 else info.size}"
+            print(f"    {p} ({kind}) = {e.parameters[p]}")
+    return 0
+
+
+def cmd_render(args) -> int:
+    from ._image import save_image
+
+    effect = _get_effect(args.effect)
+    size = _parse_size(args.size)
+    params = _parse_params(args.param, effect)
+    mesh = _mesh(args.mesh, effect)
+    img = _render_effect(effect, mesh, size, params, args.time)
+    save_image(img, args.output)
+    print(f"wrote {args.output} ({size[0]}x{size[1]}, {args.effect})")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from tqdm import tqdm
+
+    from ._image import save_gif, save_image
+
+    fx = _effects()
+    size = _parse_size(args.size)
+    os.makedirs(args.out, exist_ok=True)
+    rows = []
+    for name in tqdm(fx.names(), desc="demo", unit="effect"):
+        effect = fx.get(name)
+        mesh = effect.prepare_mesh(effect.default_mesh())
+        t0 = _time.perf_counter()
+        img = _render_effect(effect, mesh, size, {})
+        img.block_until_ready()
+        dt = _time.perf_counter() - t0
+        fname = f"{name}.png"
+        save_image(img, os.path.join(args.out, fname))
+        entry = {"name": name, "file": fname, "seconds": dt, "desc": effect.description}
+        if getattr(effect, "animated", False) and args.frames > 0:
+            from ._animate import animate
+
+            frames = animate(effect, mesh, size=size, frames=args.frames, fps=args.fps)
+            gif = f"{name}.gif"
+            save_gif(frames, os.path.join(args.out, gif), fps=args.fps)
+            entry["gif"] = gif
+        rows.append(entry)
+    _write_gallery(args.out, rows, size)
+    print(f"wrote {len(rows)} effects and index.html to {args.out}")
+    return 0
+
+
+def _write_gallery(out: str, rows: list[dict], size) -> None:
+    cells = []
+    for r in rows:
+        media = f'<img src="{html.escape(r["file"])}" width="{size[0]}">'
+        if "gif" in r:
+            media += f' <img src="{html.escape(r["gif"])}" width="{size[0]}">'
+        cells.append(
+            f"<figure>{media}<figcaption><b>{html.escape(r['name'])}</b>: "
+            f"{html.escape(r['desc'])} ({r['seconds']:.2f} s, first call)</figcaption></figure>"
+        )
+    page = (
+        "<!doctype html><meta charset='utf-8'><title>jaxshade demo</title>"
+        "<style>body{font-family:sans-serif;background:#222;color:#eee}"
+        "figure{display:inline-block;margin:8px}</style>"
+        "<h1>jaxshade demo</h1>" + "\n".join(cells)
+    )
+    path = os.path.join(out, "index.html")
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        f.write(page)
+    os.replace(tmp, path)
+
+
+def cmd_animate(args) -> int:
+    from ._animate import animate
+    from ._image import save_gif
+
+    effect = _get_effect(args.effect)
+    size = _parse_size(args.size)
+    params = _parse_params(args.param, effect)
+    mesh = _mesh(args.mesh, effect)
+    frames = animate(effect, mesh, size=size, frames=args.frames, fps=args.fps, params=params)
+    save_gif(frames, args.output, fps=args.fps)
+    print(f"wrote {args.output} ({args.frames} frames at {args.fps} fps)")
+    return 0
+
+
+def cmd_fit(args) -> int:
+    from jaxshade import fit
+
+    return fit.cli_main(args, _get_effect, _parse_size, _parse_params, _mesh)
+
+
+def cmd_bench(args) -> int:
+    from . import _bench
+
+    return _bench.main(quick=args.quick, out=args.out, sizes=args.sizes)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="jaxshade", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    sub.add_parser("effects", help="list the effects and their parameters")
+
+    r = sub.add_parser("render", help="render one effect to a PNG")
+    r.add_argument("effect")
+    r.add_argument("-o", "--output", required=True)
+    r.add_argument("--mesh", help="built-in mesh name or .obj path (default: the effect's)")
+    r.add_argument("--size", default="256x256")
+    r.add_argument("--param", action="append", metavar="NAME=VALUE")
+    r.add_argument("--time", type=float, default=None, help="the time input, seconds")
+
+    d = sub.add_parser("demo", help="render every effect, with an index.html gallery")
+    d.add_argument("--out", default="jaxshade-demo")
+    d.add_argument("--size", default="256x256")
+    d.add_argument("--frames", type=int, default=24, help="frames per animation (0: none)")
+    d.add_argument("--fps", type=int, default=12)
+
+    a = sub.add_parser("animate", help="render an animated GIF over time (one vmap)")
+    a.add_argument("effect")
+    a.add_argument("-o", "--output", required=True)
+    a.add_argument("--frames", type=int, default=24)
+    a.add_argument("--fps", type=int, default=12)
+    a.add_argument("--mesh")
+    a.add_argument("--size", default="192x192")
+    a.add_argument("--param", action="append", metavar="NAME=VALUE")
+
+    f = sub.add_parser("fit", help="fit effect parameters to a target image")
+    f.add_argument("effect")
+    f.add_argument("target")
+    f.add_argument("--fit", required=True, help="comma-separated parameter names")
+    f.add_argument("--init", action="append", metavar="NAME=VALUE", help="start values")
+    f.add_argument("--mesh")
+    f.add_argument("--solver", default="levenberg-marquardt")
+    f.add_argument("--max-steps", type=int, default=100)
+    f.add_argument("--report", help="write a report PNG here")
+
+    b = sub.add_parser("bench", help="jit benchmarks against OpenGL (llvmpipe)")
+    b.add_argument("--quick", action="store_true", help="small sizes, under 2 minutes")
+    b.add_argument("--out", help="write a JSON of the results here")
+    b.add_argument("--sizes", help="comma-separated square sizes, e.g. 256,512")
+    return p
+
+
+COMMANDS = {
+    "effects": cmd_effects,
+    "render": cmd_render,
+    "demo": cmd_demo,
+    "animate": cmd_animate,
+    "fit": cmd_fit,
+    "bench": cmd_bench,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except UsageError as e:
+        print(f"jaxshade {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except ValueError as e:  # bad values found deeper (parameter shapes, image sizes...)
+        print(f"jaxshade {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

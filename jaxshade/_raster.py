@@ -1,0 +1,356 @@
+"""The binned triangle rasterizer: a DSL-free, jit-compiled JAX primitive.
+
+`rasterize` answers, for every pixel, *which* triangle is visible there (an integer, not
+differentiable) and at what depth. `barycentrics` then recomputes the perspective-correct
+barycentrics of that triangle at each pixel centre *differentiably* from the clip-space
+positions, so gradients flow to vertex positions (and to whatever moved them) inside
+triangles. Silhouette gradients come from `jaxshade.antialias`.
+
+Conventions (also in docs/conventions.md):
+
+* Clip space as OpenGL: visible when -w <= x, y, z <= w.
+* Window coordinates: x_win = (x_ndc + 1)/2 * W, y_win = (1 - y_ndc)/2 * H, so image row 0
+  is the top. Pixel (row r, col c) has its centre at (c + 0.5, r + 0.5).
+* Vertex window positions are snapped to a 1/16-pixel grid before coverage is decided (as
+  GPUs snap to sub-pixel precision); z is not snapped.
+* Front faces are counter-clockwise in NDC; the facing of a triangle is the sign of the
+  determinant of its (x, y, w) clip coordinates, which stays right for triangles that
+  reach behind the eye.
+* Top-left fill rule: a pixel centre exactly on an edge belongs to the triangle for which
+  that edge is a top or a left edge, so shared edges are covered exactly once.
+* Triangles crossing the near plane (z = -w) are clipped against it (into at most two
+  pieces), never dropped. The far plane is applied per fragment.
+* Depth test LESS with depth write; with equal depth the earlier triangle wins.
+* Triangles with a NaN or infinite coordinate, and degenerate ones, are skipped.
+
+Binning: each (clipped) triangle is split into the `tile` x `tile` pixel tiles its bounding
+box touches; the (triangle, tile) pairs are enumerated with a prefix sum and processed in
+fixed-size chunks by a `lax.while_loop` whose trip count is the number of pairs divided by
+the chunk size. Each chunk tests `tile**2` pixels per pair and scatter-mins a 64-bit
+(depth, triangle id) key into the depth buffer. The cost therefore grows with the pixels
+plus the covered triangle-tiles, never with pixels x triangles, and no triangle is ever
+dropped, however many land in one tile.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+Culling = Literal["back", "front", "none"]
+CULLING_MODES = ("back", "front", "none")
+SUBPIXEL = 16.0  # vertex snapping grid: 1/16 pixel
+MAX_SIZE = 16384  # largest width or height accepted
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Rast:
+    """What `rasterize` returns, one entry per pixel (row 0 at the top).
+
+    Attributes:
+        tri_id: (H, W) int32, index into `tri` of the visible triangle, -1 where none.
+        bary: (H, W, 3) float32, perspective-correct barycentrics of the visible triangle
+            at the pixel centre, weights of (tri[t, 0], tri[t, 1], tri[t, 2]); 0 where none.
+        depth: (H, W) float32, window depth z_ndc * 0.5 + 0.5 of the visible fragment in
+            [0, 1); 1.0 where none.
+    """
+
+    tri_id: jax.Array
+    bary: jax.Array
+    depth: jax.Array
+
+    @property
+    def mask(self) -> jax.Array:
+        """(H, W) bool: True where a triangle covers the pixel."""
+        return self.tri_id >= 0
+
+
+def check_size(size) -> tuple[int, int]:
+    """Validate a (W, H) image size and return it as two Python ints."""
+    try:
+        w, h = (int(s) for s in size)
+        ok = all(float(s) == int(s) for s in size)
+    except (TypeError, ValueError):
+        raise ValueError(f"`size` must be a pair (W, H) of positive ints, got {size!r}") from None
+    if not ok or w <= 0 or h <= 0:
+        raise ValueError(f"`size` must be a pair (W, H) of positive ints, got {size!r}")
+    if w > MAX_SIZE or h > MAX_SIZE:
+        raise ValueError(
+            f"`size` {size!r} is too large: width and height must be at most {MAX_SIZE}; "
+            "render in tiles or lower the resolution"
+        )
+    return w, h
+
+
+def _check_pos_tri(pos, tri) -> None:
+    if pos.ndim != 2 or pos.shape[-1] != 4:
+        raise ValueError(
+            f"`pos` must be clip-space positions of shape (V, 4), got shape {tuple(pos.shape)}"
+        )
+    if tri.ndim != 2 or tri.shape[-1] != 3:
+        raise ValueError(f"`tri` must have shape (T, 3), got shape {tuple(tri.shape)}")
+    if not jnp.issubdtype(tri.dtype, jnp.integer):
+        raise ValueError(f"`tri` must hold integer vertex indices, got dtype {tri.dtype}")
+
+
+def _clip_near(v: jax.Array, idx: jax.Array):
+    """Clip triangles against the near plane z = -w (clip space) into <= 2 pieces each.
+
+    v: (T, 3, 4) clip positions; idx: (T, 3) global vertex indices (used only to order
+    each edge's endpoints canonically, so that two triangles sharing an edge compute
+    bit-identical intersection points and stay watertight).
+    Returns pieces (2, T, 3, 4) and their validity (2, T).
+    """
+    d = v[..., 2] + v[..., 3]  # (T, 3) signed distance to the near plane; inside when >= 0
+    inside = d >= 0
+    pts, ok = [], []
+    for i in range(3):
+        j = (i + 1) % 3
+        # Canonical endpoint order: the lower global index is `a`.
+        swap = idx[:, i] > idx[:, j]
+        a = jnp.where(swap[:, None], v[:, j], v[:, i])
+        b = jnp.where(swap[:, None], v[:, i], v[:, j])
+        da = jnp.where(swap, d[:, j], d[:, i])
+        db = jnp.where(swap, d[:, i], d[:, j])
+        t = da / jnp.where(da == db, 1.0, da - db)
+        pts += [v[:, i], a + t[:, None] * (b - a)]
+        ok += [inside[:, i], inside[:, i] != inside[:, j]]
+    pts = jnp.stack(pts, axis=1)  # (T, 6, 4): v0, x01, v1, x12, v2, x20
+    ok = jnp.stack(ok, axis=1)  # (T, 6)
+    # Compact the (3 or 4) valid polygon vertices to the front, keeping their order.
+    slot = jnp.cumsum(ok, axis=1) - 1
+    slot = jnp.where(ok, slot, 5)
+    poly = jnp.zeros_like(pts).at[jnp.arange(pts.shape[0])[:, None], slot].set(pts)
+    count = jnp.sum(ok, axis=1)
+    piece0 = poly[:, jnp.array([0, 1, 2])]
+    piece1 = poly[:, jnp.array([0, 2, 3])]
+    return jnp.stack([piece0, piece1]), jnp.stack([count >= 3, count == 4])
+
+
+def _setup(pieces, ok, tri_index, size, tile):
+    """Per-piece edge functions, depth plane and tile bounding box, in window space.
+
+    pieces: (P, 3, 4) clip positions of the pieces; ok: (P,) bool; tri_index: (P,) int32.
+    Returns a float table (P, 22), an int table (P, 4) = (tx0, ty0, ntx, tri index) and the
+    number of tiles of each piece (P,) int32 (0 for pieces that draw nothing).
+    """
+    w_img, h_img = size
+    w = pieces[..., 3]
+    safe_w = jnp.where(ok[:, None] & (w != 0), w, 1.0)
+    ndc = pieces[..., :3] / safe_w[..., None]
+    # Window space, y down, snapped to the sub-pixel grid.
+    xw = jnp.round((ndc[..., 0] + 1.0) * (0.5 * w_img) * SUBPIXEL) / SUBPIXEL
+    yw = jnp.round((1.0 - ndc[..., 1]) * (0.5 * h_img) * SUBPIXEL) / SUBPIXEL
+    z = ndc[..., 2]
+    ok = ok & jnp.all(jnp.isfinite(xw) & jnp.isfinite(yw) & jnp.isfinite(z), axis=1)
+    q = jnp.stack([xw, yw], axis=-1)  # (P, 3, 2)
+    e1, e2 = q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]
+    area2 = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]  # twice the signed window-space area
+    ok = ok & (area2 != 0)
+    cols = []
+    for i in range(3):
+        a, b = q[:, i], q[:, (i + 1) % 3]
+        # Canonical direction (lexicographically smaller endpoint first): both triangles
+        # sharing this edge evaluate the very same expression, hence exactly opposite signs.
+        flip = (b[:, 0] < a[:, 0]) | ((b[:, 0] == a[:, 0]) & (b[:, 1] < a[:, 1]))
+        u = jnp.where(flip[:, None], b, a)
+        dv = jnp.where(flip[:, None], a - b, b - a)
+        s = jnp.where(flip, -1.0, 1.0) * jnp.sign(area2)  # interior positive
+        # E = s*((py-uy)*dx - (px-ux)*dy) = A px + B py + C with A = -s dy, B = s dx.
+        a_coef, b_coef = -s * dv[:, 1], s * dv[:, 0]
+        tie = (a_coef > 0) | ((a_coef == 0) & (b_coef > 0))
+        cols += [u[:, 0], u[:, 1], dv[:, 0], dv[:, 1], s, tie.astype(jnp.float32)]
+    # Edge i is opposite vertex i+2: z = (E0 z2 + E1 z0 + E2 z1) / |area2|.
+    inv_area = 1.0 / jnp.where(ok, jnp.abs(area2), 1.0)
+    cols += [z[:, 2], z[:, 0], z[:, 1], inv_area]
+    ftab = jnp.stack(cols, axis=1)
+    # Pixel-centre bounding box, clamped to the window, then in tiles.
+    lo = jnp.ceil(jnp.min(q, axis=1) - 0.5)
+    hi = jnp.floor(jnp.max(q, axis=1) - 0.5)
+    lo = jnp.maximum(lo, 0.0)
+    hi = jnp.minimum(hi, jnp.array([w_img - 1.0, h_img - 1.0]))
+    ok = ok & jnp.all(hi >= lo, axis=1)
+    lo_i = jnp.where(ok[:, None], lo, 0.0).astype(jnp.int32) // tile
+    hi_i = jnp.where(ok[:, None], hi, 0.0).astype(jnp.int32) // tile
+    ntx = hi_i[:, 0] - lo_i[:, 0] + 1
+    nty = hi_i[:, 1] - lo_i[:, 1] + 1
+    ntiles = jnp.where(ok, ntx * nty, 0).astype(jnp.int32)
+    itab = jnp.stack([lo_i[:, 0], lo_i[:, 1], ntx, tri_index], axis=1)
+    return ftab, itab, ntiles
+
+
+def _raster_chunk(keys, base, ftab, itab, starts, ends, size, tile, chunk):
+    """Test `chunk` (piece, tile) pairs from pair index `base` and depth-test them into keys.
+
+    keys: (H*W + 1,) uint64 depth buffer of (depth bits << 32 | triangle index).
+    """
+    w_img, h_img = size
+    j = base + jnp.arange(chunk, dtype=jnp.int32)
+    piece = jnp.searchsorted(ends, j, side="right").astype(jnp.int32)
+    live = j < ends[-1]
+    piece = jnp.where(live, piece, 0)
+    f = ftab[piece]  # (C, 22)
+    it = itab[piece]  # (C, 4)
+    local = j - starts[piece]
+    tx = it[:, 0] + local % it[:, 2]
+    ty = it[:, 1] + local // it[:, 2]
+    off = jnp.arange(tile, dtype=jnp.int32)
+    pxi = (tx[:, None, None] * tile + off[None, None, :]).reshape(chunk, 1, tile)
+    pyi = (ty[:, None, None] * tile + off[None, :, None]).reshape(chunk, tile, 1)
+    pxi = jnp.broadcast_to(pxi, (chunk, tile, tile)).reshape(chunk, tile * tile)
+    pyi = jnp.broadcast_to(pyi, (chunk, tile, tile)).reshape(chunk, tile * tile)
+    px = pxi.astype(jnp.float32) + 0.5  # pixel centres, window space
+    py = pyi.astype(jnp.float32) + 0.5
+    e = f[:, :18].reshape(chunk, 3, 6)[..., None]  # (C, 3, 6, 1)
+    ux, uy, dx, dy, s, tie = (e[:, :, k] for k in range(6))
+    # Edge functions of all three edges in one expression (bit-identical per edge).
+    ev = s * ((py[:, None] - uy) * dx - (px[:, None] - ux) * dy)  # (C, 3, tile*tile)
+    inside = jnp.all((ev > 0) | ((ev == 0) & (tie > 0)), axis=1)
+    zf = f[:, 18:21, None]
+    z_ndc = jnp.sum(ev * zf, axis=1) * f[:, 21:22]
+    depth = z_ndc * 0.5 + 0.5
+    inside = inside & (z_ndc >= -1.0) & (depth < 1.0) & (pxi < w_img) & (pyi < h_img)
+    inside = inside & live[:, None]
+    depth = jnp.maximum(depth, 0.0)  # +0.0 so that the float bits order like the values
+    dbits = jax.lax.bitcast_convert_type(depth, jnp.uint32).astype(jnp.uint64)
+    key = (dbits << jnp.uint64(32)) | it[:, 3:4].astype(jnp.uint32).astype(jnp.uint64)
+    pix = jnp.where(inside, pyi * w_img + pxi, w_img * h_img)
+    return keys.at[pix.reshape(-1)].min(key.reshape(-1), mode="drop")
+
+
+def rasterize(
+    pos: jax.Array,
+    tri: jax.Array,
+    size: tuple[int, int],
+    *,
+    culling: Culling = "back",
+    tile: int = 4,
+    chunk: int = 8192,
+) -> Rast:
+    """Rasterize triangles: visible triangle, barycentrics and depth at every pixel.
+
+    **Arguments:**
+
+    - `pos`: (V, 4) float32 clip-space vertex positions (x, y, z, w), OpenGL convention.
+    - `tri`: (T, 3) int32 vertex indices; counter-clockwise (in NDC) is front-facing.
+    - `size`: (W, H) image width and height in pixels.
+    - `culling`: "back" (default, Minko's), "front" or "none".
+    - `tile`: side in pixels of the binning tiles (a performance knob).
+    - `chunk`: (triangle, tile) pairs processed per loop iteration (a memory knob).
+
+    **Returns:** a [`Rast`][] with `tri_id` (H, W) int32 (-1 = background), `bary`
+    (H, W, 3) float32 and `depth` (H, W) float32. Row 0 of each image is the top.
+
+    The result is not differentiable (which triangle covers a pixel is a discrete
+    choice); use `barycentrics(pos, tri, rast.tri_id)` to get barycentrics that are.
+    Works under `jax.jit` and `jax.vmap`. See the module docstring for every convention.
+    """
+    if culling not in CULLING_MODES:
+        raise ValueError(f"`culling` must be one of {CULLING_MODES}, got {culling!r}")
+    w_img, h_img = check_size(size)
+    pos = jax.lax.stop_gradient(jnp.asarray(pos, jnp.float32))
+    tri = jnp.asarray(tri)
+    _check_pos_tri(pos, tri)
+    tri = tri.astype(jnp.int32)
+    n_tri = tri.shape[0]
+    if n_tri == 0 or pos.shape[0] == 0:
+        return _empty(h_img, w_img)
+    v = pos[jnp.clip(tri, 0, pos.shape[0] - 1)]  # (T, 3, 4)
+    valid = jnp.all(jnp.isfinite(v), axis=(1, 2))
+    det = jnp.linalg.det(v[..., jnp.array([0, 1, 3])])  # facing, clip space
+    valid = valid & (det != 0)
+    if culling == "back":
+        valid = valid & (det > 0)
+    elif culling == "front":
+        valid = valid & (det < 0)
+    pieces, ok = _clip_near(v, tri)
+    ok = ok & valid[None]
+    tri_index = jnp.broadcast_to(jnp.arange(n_tri, dtype=jnp.int32), (2, n_tri))
+    ftab, itab, ntiles = _setup(
+        pieces.reshape(2 * n_tri, 3, 4),
+        ok.reshape(-1),
+        tri_index.reshape(-1),
+        (w_img, h_img),
+        tile,
+    )
+    ends = jnp.cumsum(ntiles)
+    starts = ends - ntiles
+    chunk = int(chunk)
+
+    def body(state):
+        base, keys = state
+        keys = _raster_chunk(keys, base, ftab, itab, starts, ends, (w_img, h_img), tile, chunk)
+        return base + chunk, keys
+
+    with jax.enable_x64(True):
+        empty = jnp.uint64((int(np.float32(1.0).view(np.uint32)) << 32) | 0xFFFFFFFF)
+        keys = jnp.full((w_img * h_img + 1,), empty, jnp.uint64)
+        _, keys = jax.lax.while_loop(lambda st: st[0] < ends[-1], body, (jnp.int32(0), keys))
+        keys = keys[:-1]
+        tri_id = (keys & jnp.uint64(0xFFFFFFFF)).astype(jnp.uint32).astype(jnp.int32)
+        dbits = (keys >> jnp.uint64(32)).astype(jnp.uint32)
+    covered = keys != empty
+    tri_id = jnp.where(covered, tri_id, -1).reshape(h_img, w_img)
+    depth = jax.lax.bitcast_convert_type(dbits, jnp.float32)
+    depth = jnp.where(covered, depth, 1.0).reshape(h_img, w_img)
+    bary = barycentrics(pos, tri, tri_id)
+    return Rast(tri_id=tri_id, bary=bary, depth=depth)
+
+
+def _empty(h: int, w: int) -> Rast:
+    return Rast(
+        tri_id=jnp.full((h, w), -1, jnp.int32),
+        bary=jnp.zeros((h, w, 3), jnp.float32),
+        depth=jnp.ones((h, w), jnp.float32),
+    )
+
+
+def pixel_ndc(size: tuple[int, int]) -> jax.Array:
+    """(H, W, 2) float32 NDC (x, y) of every pixel centre (row 0 at the top)."""
+    w_img, h_img = size
+    x = (jnp.arange(w_img, dtype=jnp.float32) + 0.5) / w_img * 2.0 - 1.0
+    y = 1.0 - (jnp.arange(h_img, dtype=jnp.float32) + 0.5) / h_img * 2.0
+    return jnp.stack(jnp.broadcast_arrays(x[None, :], y[:, None]), axis=-1)
+
+
+def barycentrics(pos: jax.Array, tri: jax.Array, tri_id: jax.Array) -> jax.Array:
+    """Perspective-correct barycentrics at each pixel centre, differentiable in `pos`.
+
+    **Arguments:**
+
+    - `pos`: (V, 4) float32 clip-space positions (gradients flow to them).
+    - `tri`: (T, 3) int32 vertex indices.
+    - `tri_id`: (H, W) int32 visible triangle per pixel, -1 for none (from `rasterize`).
+
+    **Returns:** (H, W, 3) float32 weights of the triangle's three vertices, 0 where
+    `tri_id` is -1.
+
+    With p = (x_ndc, y_ndc, 1) the pixel centre and v_i = (x_i, y_i, w_i), the weights are
+    beta_i = det(p, v_j, v_k) normalised to sum to one: exact perspective-correct
+    interpolation (homogeneous rasterization, Olano & Greer 1997), valid also for
+    triangles clipped by the near plane.
+    """
+    h_img, w_img = tri_id.shape
+    if tri.shape[0] == 0:
+        return jnp.zeros((h_img, w_img, 3), jnp.float32)
+    covered = tri_id >= 0
+    t = jnp.where(covered, tri_id, 0)
+    v = pos[tri[t]][..., jnp.array([0, 1, 3])]  # (H, W, 3 vertices, xyw)
+    p = pixel_ndc((w_img, h_img))
+    p = jnp.concatenate([p, jnp.ones_like(p[..., :1])], axis=-1)  # (H, W, 3)
+    beta = jnp.stack(
+        [
+            jnp.sum(p * jnp.cross(v[..., (i + 1) % 3, :], v[..., (i + 2) % 3, :]), axis=-1)
+            for i in range(3)
+        ],
+        axis=-1,
+    )
+    total = jnp.sum(beta, axis=-1, keepdims=True)
+    safe = jnp.where(covered[..., None] & (total != 0), total, 1.0)
+    return jnp.where(covered[..., None], beta / safe, 0.0)

@@ -1,0 +1,217 @@
+"""`render`: transformations (jit, vmap, grad, jacfwd), retracing, and bad input."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from shaders import RGB, Flat, Lambert, UVColor
+
+import jaxshade as js
+from jaxshade import _render
+
+
+SIZE = (24, 24)
+LAMBERT = Lambert()
+FLAT = Flat()
+SPHERE = js.meshes.icosphere(2)
+CAM = js.Camera.look_at(eye=(0.0, 0.0, 3.0))
+
+
+def render(params=None, camera=CAM, shader=LAMBERT, mesh=SPHERE, **kw):
+    return js.render(shader, mesh, camera, SIZE, params=params, **kw)
+
+
+def test_rgb_triangle_matches_interpolated_colours():
+    img = np.asarray(js.render(RGB(), js.meshes.triangle(), size=(8, 8),
+                               antialias=False))  # fmt: skip
+    # Pixel (row 5, col 4): centre (4.5, 5.5) -> NDC (0.125, -0.375).
+    x, y = 0.125, -0.375
+    a, b, c = np.array([0.0, 0.5]), np.array([-0.5, -0.5]), np.array([0.5, -0.5])
+    m = np.array([[a[0], b[0], c[0]], [a[1], b[1], c[1]], [1, 1, 1]])
+    bary = np.linalg.solve(m, [x, y, 1.0])
+    np.testing.assert_allclose(img[5, 4, :3], bary, atol=1e-5)
+    assert img[0, 0, 3] == 1.0 and np.all(img[0, 0, :3] == 0.0)  # background
+
+
+def test_jit_equals_eager():
+    params = {"ambient": 0.3}
+    fast = render(params)
+    with jax.disable_jit():
+        slow = render(params)
+    np.testing.assert_allclose(fast, slow, atol=1e-5)
+    wrapped = jax.jit(lambda a: render({"ambient": a}))(0.3)
+    np.testing.assert_allclose(wrapped, fast, atol=1e-6)
+
+
+def test_new_parameter_value_never_retraces():
+    render({"ambient": 0.11})
+    before = _render.TRACES["render"]
+    for a in (0.2, 0.3, 0.4):
+        render({"ambient": a, "light_direction": (a, -1.0, -1.0)})
+    render({"diffuse color": jnp.array([0.1, 0.2, 0.3, 1.0])})
+    assert _render.TRACES["render"] == before
+    js.render(Lambert(), SPHERE, CAM, SIZE)  # a new instance of the same graph: no retrace
+    assert _render.TRACES["render"] == before
+
+
+def test_vmap_over_params_equals_loop():
+    ambients = jnp.array([0.0, 0.25, 0.5])
+    batched = jax.vmap(lambda a: render({"ambient": a}))(ambients)
+    for i, a in enumerate(ambients):
+        np.testing.assert_allclose(batched[i], render({"ambient": a}), atol=1e-6)
+
+
+def test_vmap_over_cameras_equals_loop():
+    eyes = jnp.array([[0.0, 0.0, 3.0], [1.0, 0.5, 2.5], [-2.0, 1.0, 2.0]])
+    batched = jax.vmap(lambda e: render(camera=js.Camera.look_at(eye=e)))(eyes)
+    for i, e in enumerate(eyes):
+        np.testing.assert_allclose(
+            batched[i], render(camera=js.Camera.look_at(eye=e)), atol=1e-5
+        )
+
+
+def _fd(f, x, eps):
+    x = np.asarray(x, np.float32)
+    out = []
+    for i in range(x.size):
+        d = np.zeros_like(x)
+        d.flat[i] = eps
+        out.append((f(x + d) - f(x - d)) / (2 * eps))
+    return np.stack(out, -1)
+
+
+def test_grad_and_jacfwd_of_shading_params_match_finite_differences():
+    target = render({"ambient": 0.3, "diffuse color": (0.2, 0.9, 0.4, 1.0)})
+
+    def loss(c):
+        return jnp.mean((render({"diffuse color": c}) - target) ** 2)
+
+    c0 = jnp.array([0.8, 0.3, 0.6, 1.0])
+    g = jax.grad(loss)(c0)
+    fd = _fd(lambda c: float(loss(jnp.asarray(c))), c0, 1e-2)
+    np.testing.assert_allclose(g, fd, rtol=2e-2, atol=1e-6)
+
+    def pixels(light):
+        return render({"light direction": light})[8:16, 8:16, 0].reshape(-1)
+
+    l0 = jnp.array([1.0, -1.0, -1.0])
+    jac = jax.jacfwd(pixels)(l0)
+    fdj = _fd(lambda v: np.asarray(pixels(jnp.asarray(v))), l0, 1e-2)
+    assert jac.shape == (64, 3)
+    np.testing.assert_allclose(jac, fdj, atol=2e-3)
+    assert np.abs(jac).max() > 1e-2  # the light direction does change these pixels
+
+
+def test_perspective_correct_and_window_linear_interpolation():
+    from reference import rasterize_ref as ref_rasterize
+
+    quad = js.meshes.quad(1.5)
+    cam = js.Camera.look_at(eye=(0.0, -1.6, 1.2), target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0))
+    clip = np.asarray(js.evaluate_vertices(UVColor(), quad, cam)["position"])
+    ref = ref_rasterize(clip, np.asarray(quad.triangles), SIZE, culling="back")
+    tri_id, bary = np.asarray(ref.tri_id), np.asarray(ref.bary)
+    uv = np.asarray(quad.uvs)
+    tri = np.asarray(quad.triangles)
+    for persp in (True, False):
+        img = np.asarray(js.render(UVColor(persp), quad, cam, SIZE, antialias=False))
+        rows, cols = np.nonzero(tri_id >= 0)
+        assert rows.size > 50
+        for r, c in zip(rows, cols, strict=True):
+            t = tri[tri_id[r, c]]
+            b = bary[r, c]
+            if not persp:  # window-linear weights from the perspective ones
+                bw = b * clip[t, 3]
+                b = bw / bw.sum()
+            np.testing.assert_allclose(img[r, c, :2], b @ uv[t], atol=2e-5)
+    lin = np.asarray(js.render(UVColor(False), quad, cam, SIZE, antialias=False))
+    per = np.asarray(js.render(UVColor(True), quad, cam, SIZE, antialias=False))
+    assert np.abs(lin - per).max() > 0.02  # the two really differ on a tilted quad
+
+
+# ---------------------------------------------------------------------------------------
+# Bad input
+
+
+def test_unknown_parameter_lists_valid_ones():
+    with pytest.raises(ValueError, match="unknown parameter 'thicknes'; valid parameters: "
+                       "ambient, diffuse_color, light_direction"):  # fmt: skip
+        render({"thicknes": 1.0})
+
+
+def test_wrong_parameter_shape():
+    with pytest.raises(ValueError, match=r"parameter 'diffuse_color' must have 4 component"):
+        render({"diffuse color": (1.0, 0.0)})
+    with pytest.raises(ValueError, match="parameter 'ambient' must be numbers"):
+        render({"ambient": "bright"})
+
+
+@pytest.mark.parametrize(
+    "size, match",
+    [
+        ((0, 16), "positive ints"),
+        ((-4, 16), "positive ints"),
+        ((16.5, 16), "positive ints"),
+        ((100000, 16), "too large"),
+        ("big", "pair"),
+    ],
+)
+def test_bad_sizes(size, match):
+    with pytest.raises(ValueError, match=match):
+        js.render(LAMBERT, SPHERE, CAM, size)
+
+
+def test_textures_unknown_and_missing():
+    class Tex(js.Shader):
+        def output_position(self):
+            self._uv = self.vertex_uv
+            return self.multiply4x4(self.vertex_position, self.local_to_screen_matrix)
+
+        def output_color(self):
+            return self.sample_texture("diffuse", self.interpolate(self._uv))
+
+    with pytest.raises(ValueError, match=r"samples texture\(s\) \['diffuse'\]"):
+        js.render(Tex(), js.meshes.quad(), CAM, (8, 8))
+    with pytest.raises(ValueError, match=r"unknown texture\(s\) \['difuse'\]; the shader samples"):
+        js.render(Tex(), js.meshes.quad(), CAM, (8, 8), textures={"difuse": np.ones((2, 2, 3))})
+    with pytest.raises(ValueError, match=r"must have shape \(H, W, C\)"):
+        js.render(Tex(), js.meshes.quad(), CAM, (8, 8), textures={"diffuse": np.ones((2, 2, 7))})
+
+
+def test_missing_vertex_attribute_is_named():
+    bare = js.Mesh(np.asarray(SPHERE.positions), np.asarray(SPHERE.triangles))
+    with pytest.raises(ValueError, match="reads vertex attribute 'UV' but the mesh has only"):
+        js.render(UVColor(), bare, CAM, (8, 8))
+
+
+def test_empty_mesh_renders_background():
+    empty = js.Mesh(np.zeros((0, 3)), np.zeros((0, 3), np.int32))
+    img = js.render(FLAT, empty, CAM, (8, 8), background=(0.1, 0.2, 0.3, 1.0))
+    np.testing.assert_allclose(img, np.broadcast_to([0.1, 0.2, 0.3, 1.0], (8, 8, 4)))
+
+
+def test_nan_and_inf_vertices_are_skipped_without_nan_in_image():
+    pos = np.asarray(SPHERE.positions).copy()
+    pos[0] = np.nan
+    pos[5] = [np.inf, 0.0, 0.0]
+    mesh = js.Mesh(pos, np.asarray(SPHERE.triangles), normals=np.asarray(SPHERE.normals))
+    img = np.asarray(js.render(LAMBERT, mesh, CAM, SIZE))
+    assert np.all(np.isfinite(img))
+    clean = np.asarray(render())
+    assert (np.abs(img - clean).max(-1) > 1e-6).mean() < 0.2  # only the bad triangles differ
+
+
+def test_camera_and_shader_type_errors():
+    with pytest.raises(TypeError, match="must be a jaxshade.Shader instance"):
+        js.render(Lambert, SPHERE, CAM, (8, 8))
+    with pytest.raises(TypeError, match="must be a jaxshade.Camera"):
+        js.render(LAMBERT, SPHERE, "camera", (8, 8))
+    with pytest.raises(ValueError, match="`fov_y` must be in"):
+        js.Camera.look_at(fov_y=190.0)
+    with pytest.raises(ValueError, match="`far` .* must be greater than `near`"):
+        js.Camera.look_at(near=2.0, far=1.0)
+    with pytest.raises(ValueError, match="`up` must not be parallel"):
+        js.Camera.look_at(eye=(0, 3, 0), up=(0, 1, 0))
+    with pytest.raises(ValueError, match="`culling` must be one of"):
+        js.render(LAMBERT, SPHERE, CAM, (8, 8), culling="sideways")
+    with pytest.raises(ValueError, match="`background` must be RGBA"):
+        js.render(LAMBERT, SPHERE, CAM, (8, 8), background=(1, 2))
