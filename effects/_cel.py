@@ -74,9 +74,7 @@ class CelShading(Effect):
         # var vertexNormal : SValue = normalize(interpolate(vertexNormal));
         vertex_normal = self.normalize(self.interpolate(self.vertex_normal))
         # var lightDirection : SValue = getNamedParameter("light direction", ...);
-        light_direction = self.get_named_parameter(
-            "light direction", self.DEFAULT_LIGHT_DIRECTION
-        )
+        light_direction = self.get_named_parameter("light direction", self.DEFAULT_LIGHT_DIRECTION)
         # lightDirection.normalize();
         light_direction.normalize()
 
@@ -118,8 +116,8 @@ class CelShading(Effect):
         return js.meshes.teapot(12)
 
     def default_camera(self, aspect: float = 1.0) -> js.Camera:
-        """Slightly above the teapot, 2.6 units away."""
-        return js.Camera.look_at(eye=(0.0, 0.9, 2.4), target=(0.0, 0.0, 0.0), aspect=aspect)
+        """Slightly above the teapot, 2.9 units away."""
+        return js.Camera.look_at(eye=(0.0, 0.9, 2.8), target=(0.0, 0.0, 0.0), aspect=aspect)
 
     def render_kwargs(self) -> dict:
         """A light grey background, so the black outline shows."""

@@ -17,7 +17,7 @@ protocol, so any effect registered with `register` works there::
 from __future__ import annotations
 
 import inspect
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import jaxshade as js
 
@@ -36,6 +36,10 @@ class Effect(js.Shader):
 
     description: str = ""
     """One line shown by `jaxshade effects`."""
+
+    if TYPE_CHECKING:  # the DSL ops and built-ins are attached to Shader at import time
+
+        def __getattr__(self, name: str) -> Any: ...
 
     def default_mesh(self) -> js.Mesh:
         """The mesh the effect is demonstrated on (default: `meshes.icosphere(3)`)."""

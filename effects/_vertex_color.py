@@ -31,7 +31,8 @@ def rgb_triangle() -> js.Mesh:
         var vstream : VertexStream = new VertexStream(null, format);
         var vertices : VertexIterator = new VertexIterator(vstream);
         vertices[0] = {x: 0., y: .5, r: 1., g: 0., b: 0.};
-        ...
+
+    Format (XY, RGB): (0, .5) red, (-.5, -.5) green, (.5, -.5) blue, front-facing.
     """
     fmt = js.VertexFormat(js.VertexComponent.XY, js.VertexComponent.RGB)
     vstream = js.VertexStream(fmt)

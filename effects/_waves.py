@@ -32,8 +32,13 @@ __all__ = ["KINDS", "Waves"]
 KINDS = ("directional", "circular")
 
 # Minko 3's water example (aerys/minko example/water, 2014; minko.md 2.4) on a 200 x 200
-# plane, scaled by 1/10 in length (wavelengths and amplitudes, so each wave keeps its
-# shape) to suit meshes.plane(64, 64, size=(4, 4)).
+# plane, scaled by 1/20 in length (wavelengths and amplitudes, so each wave keeps its
+# shape) to suit meshes.plane(64, 64, size=(4, 4)): 4 to 6 crests across the plane, 10 to
+# 16 grid vertices per wavelength (the plane-size ratio 1/50 would keep Minko's 10 to 15
+# crests but leave 4 to 6 vertices per wavelength). Speeds are jaxshade's choice. Rows 0-2
+# and 3 are Minko's waves 0-2 and 4; the circular row 0 is Minko's wave 3 with its centre
+# moved from (1000, 1000) (far away: nearly a plane wave) to beyond the plane's corner;
+# circular row 1 is jaxshade's.
 # (amplitude, wavelength, speed, steepness, direction)
 _DIRECTIONAL = (
     (0.03, 1.0, 0.8, 2.0, (1.0, 0.0)),
@@ -77,12 +82,12 @@ class Waves(Effect):
     waves are evaluated in object space at the mesh's (x, y), `time` in seconds.
 
     Per-wave array parameters, N = len(kinds) (defaults: Minko 3's water example scaled
-    by 1/10 in length to a 4 x 4 plane; its 5th wave is dropped and the circular centre
+    by 1/20 in length to a 4 x 4 plane; its 5th wave is dropped and the circular centre
     moved from (1000, 1000) to the plane's corner so the rings show; speeds are jaxshade's
     choice, Minko's 0.05-0.11 units/s being too slow to see):
 
-    - ``amplitude`` (N floats, (0.06, 0.0173, 0.0312, 0.0287)): A_i.
-    - ``wavelength`` (N floats, (2.0, 1.77, 1.313, 1.317)): L_i; w_i = 2 pi / L_i.
+    - ``amplitude`` (N floats, (0.03, 0.0087, 0.0156, 0.0144)): A_i.
+    - ``wavelength`` (N floats, (1.0, 0.885, 0.657, 0.659)): L_i; w_i = 2 pi / L_i.
     - ``speed`` (N floats, (0.8, 0.75, 0.65, 0.6)): S_i, crest speed in units per
       second; phi_i = S_i w_i.
     - ``steepness`` (N floats, (2, 1, 1, 2)): Gerstner Q_i (Minko's "sharpness", used
@@ -95,7 +100,8 @@ class Waves(Effect):
     Shading parameters (jaxshade's choices; Minko's water used textures):
 
     - ``light direction`` (float3, (0.25, -0.9, -0.45)): direction the light travels (as
-      in the cel shader); from behind the waves, so the camera sees its glints.
+      in the cel shader), from beyond the waves towards the default camera so that it
+      sees the glints.
     - ``deep color`` (float4, (0.02, 0.15, 0.3, 1)) and ``shallow color`` (float4,
       (0.1, 0.55, 0.6, 1)): mixed by height, troughs deep, crests shallow.
     - ``ambient`` (float, 0.35): the unlit fraction of the base colour.
@@ -216,7 +222,7 @@ class Waves(Effect):
     def default_camera(self, aspect: float = 1.0) -> js.Camera:
         """Looking down at the plane's centre from 35 degrees above it, z up."""
         elevation = math.radians(35.0)
-        dist = 5.6
+        dist = 7.0
         eye = (0.0, -dist * math.cos(elevation), dist * math.sin(elevation))
         return js.Camera.look_at(eye=eye, target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0),
                                  aspect=aspect)  # fmt: skip

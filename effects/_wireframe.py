@@ -138,9 +138,7 @@ class Wireframe(Effect):
             thickness = self.get_named_parameter("thickness", 20.0)
             coeff = self.subtract(2000.0, self.multiply(50.0, thickness))
             world_position = self.multiply4x4(self.vertex_position, self.local_to_world_matrix)
-            camera_distance = self.length(
-                self.subtract(self.camera_position, world_position).xyz
-            )
+            camera_distance = self.length(self.subtract(self.camera_position, world_position).xyz)
             x_scale = self.length(
                 self.multiply3x3(self.float3(1.0, 0.0, 0.0), self.local_to_world_matrix)
             )
@@ -173,8 +171,8 @@ class Wireframe(Effect):
         return js.meshes.teapot(4)
 
     def default_camera(self, aspect: float = 1.0) -> js.Camera:
-        """Slightly above the teapot, 2.6 units away."""
-        return js.Camera.look_at(eye=(0.0, 0.9, 2.4), target=(0.0, 0.0, 0.0), aspect=aspect)
+        """Slightly above the teapot, 2.9 units away."""
+        return js.Camera.look_at(eye=(0.0, 0.9, 2.8), target=(0.0, 0.0, 0.0), aspect=aspect)
 
     def render_kwargs(self) -> dict:
         """A black background."""

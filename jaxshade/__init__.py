@@ -26,6 +26,7 @@ from ._errors import JaxshadeError as JaxshadeError, ShaderGraphError as ShaderG
 from ._image import load_image as load_image, save_gif as save_gif, save_image as save_image  # noqa: E402
 from ._mesh import Mesh as Mesh  # noqa: E402
 from ._obj import load_obj as load_obj  # noqa: E402
+from ._passes import Pass as Pass, render_passes as render_passes  # noqa: E402
 from ._raster import Rast as Rast, barycentrics as barycentrics, rasterize as rasterize  # noqa: E402
 from ._render import evaluate_vertices as evaluate_vertices, render as render  # noqa: E402
 from ._shader import Shader as Shader  # noqa: E402

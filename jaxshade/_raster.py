@@ -39,7 +39,6 @@ from typing import Literal
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 
 Culling = Literal["back", "front", "none"]
@@ -109,28 +108,24 @@ def _clip_near(v: jax.Array, idx: jax.Array):
     """
     d = v[..., 2] + v[..., 3]  # (T, 3) signed distance to the near plane; inside when >= 0
     inside = d >= 0
-    pts, ok = [], []
-    for i in range(3):
-        j = (i + 1) % 3
-        # Canonical endpoint order: the lower global index is `a`.
-        swap = idx[:, i] > idx[:, j]
-        a = jnp.where(swap[:, None], v[:, j], v[:, i])
-        b = jnp.where(swap[:, None], v[:, i], v[:, j])
-        da = jnp.where(swap, d[:, j], d[:, i])
-        db = jnp.where(swap, d[:, i], d[:, j])
-        t = da / jnp.where(da == db, 1.0, da - db)
-        pts += [v[:, i], a + t[:, None] * (b - a)]
-        ok += [inside[:, i], inside[:, i] != inside[:, j]]
-    pts = jnp.stack(pts, axis=1)  # (T, 6, 4): v0, x01, v1, x12, v2, x20
-    ok = jnp.stack(ok, axis=1)  # (T, 6)
+    # Edge i runs from vertex i to vertex i+1; `a` is its endpoint of lower global index.
+    vn, dn, inn = (jnp.roll(x, -1, axis=1) for x in (v, d, inside))
+    swap = idx > jnp.roll(idx, -1, axis=1)
+    a = jnp.where(swap[..., None], vn, v)
+    b = jnp.where(swap[..., None], v, vn)
+    da, db = jnp.where(swap, dn, d), jnp.where(swap, d, dn)
+    t = da / jnp.where(da == db, 1.0, da - db)
+    cross = a + t[..., None] * (b - a)  # (T, 3, 4) edge / near-plane intersections
+    # Polygon candidates in order v0, x01, v1, x12, v2, x20 with their validity.
+    pts = jnp.stack([v, cross], axis=2).reshape(-1, 6, 4)
+    ok = jnp.stack([inside, inside != inn], axis=2).reshape(-1, 6)
     # Compact the (3 or 4) valid polygon vertices to the front, keeping their order.
-    slot = jnp.cumsum(ok, axis=1) - 1
-    slot = jnp.where(ok, slot, 5)
-    poly = jnp.zeros_like(pts).at[jnp.arange(pts.shape[0])[:, None], slot].set(pts)
-    count = jnp.sum(ok, axis=1)
-    piece0 = poly[:, jnp.array([0, 1, 2])]
-    piece1 = poly[:, jnp.array([0, 2, 3])]
-    return jnp.stack([piece0, piece1]), jnp.stack([count >= 3, count == 4])
+    rank = jnp.cumsum(ok, axis=1)  # (T, 6): 1-based rank of each valid candidate
+    src = jnp.argmax(rank[:, None, :] == jnp.arange(1, 5)[None, :, None], axis=2)  # (T, 4)
+    poly = jnp.take_along_axis(pts, src[..., None], axis=1)  # (T, 4, 4)
+    count = rank[:, -1]
+    pieces = poly[:, jnp.array([[0, 1, 2], [0, 2, 3]])]  # (T, 2, 3, 4): a fan
+    return jnp.moveaxis(pieces, 1, 0), jnp.stack([count >= 3, count == 4])
 
 
 def _setup(pieces, ok, tri_index, size, tile):
@@ -142,50 +137,46 @@ def _setup(pieces, ok, tri_index, size, tile):
     """
     w_img, h_img = size
     w = pieces[..., 3]
-    safe_w = jnp.where(ok[:, None] & (w != 0), w, 1.0)
-    ndc = pieces[..., :3] / safe_w[..., None]
+    ndc = pieces[..., :3] / jnp.where(ok[:, None] & (w != 0), w, 1.0)[..., None]
     # Window space, y down, snapped to the sub-pixel grid.
-    xw = jnp.round((ndc[..., 0] + 1.0) * (0.5 * w_img) * SUBPIXEL) / SUBPIXEL
-    yw = jnp.round((1.0 - ndc[..., 1]) * (0.5 * h_img) * SUBPIXEL) / SUBPIXEL
+    scale = jnp.array([0.5 * w_img, -0.5 * h_img]) * SUBPIXEL
+    offset = jnp.array([0.5 * w_img, 0.5 * h_img]) * SUBPIXEL
+    q = jnp.round(ndc[..., :2] * scale + offset) / SUBPIXEL  # (P, 3, 2)
     z = ndc[..., 2]
-    ok = ok & jnp.all(jnp.isfinite(xw) & jnp.isfinite(yw) & jnp.isfinite(z), axis=1)
-    q = jnp.stack([xw, yw], axis=-1)  # (P, 3, 2)
+    ok = ok & jnp.all(jnp.isfinite(q), axis=(1, 2)) & jnp.all(jnp.isfinite(z), axis=1)
     e1, e2 = q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]
     area2 = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]  # twice the signed window-space area
     ok = ok & (area2 != 0)
-    cols = []
-    for i in range(3):
-        a, b = q[:, i], q[:, (i + 1) % 3]
-        # Canonical direction (lexicographically smaller endpoint first): both triangles
-        # sharing this edge evaluate the very same expression, hence exactly opposite signs.
-        flip = (b[:, 0] < a[:, 0]) | ((b[:, 0] == a[:, 0]) & (b[:, 1] < a[:, 1]))
-        u = jnp.where(flip[:, None], b, a)
-        dv = jnp.where(flip[:, None], a - b, b - a)
-        s = jnp.where(flip, -1.0, 1.0) * jnp.sign(area2)  # interior positive
-        # E = s*((py-uy)*dx - (px-ux)*dy) = A px + B py + C with A = -s dy, B = s dx.
-        a_coef, b_coef = -s * dv[:, 1], s * dv[:, 0]
-        tie = (a_coef > 0) | ((a_coef == 0) & (b_coef > 0))
-        cols += [u[:, 0], u[:, 1], dv[:, 0], dv[:, 1], s, tie.astype(jnp.float32)]
+    # Edge i runs from vertex i to i+1. Canonical direction (lexicographically smaller
+    # endpoint first): two triangles sharing an edge evaluate the very same expression,
+    # hence exactly opposite signs, so a shared edge is never covered twice nor cracked.
+    qa, qb = q, jnp.roll(q, -1, axis=1)
+    flip = (qb[..., 0] < qa[..., 0]) | ((qb[..., 0] == qa[..., 0]) & (qb[..., 1] < qa[..., 1]))
+    u = jnp.where(flip[..., None], qb, qa)
+    dv = jnp.where(flip[..., None], qa - qb, qb - qa)
+    s = jnp.where(flip, -1.0, 1.0) * jnp.sign(area2)[:, None]  # interior positive
+    # E = s*((py-uy)*dx - (px-ux)*dy) = A px + B py + C with A = -s dy, B = s dx.
+    a_coef, b_coef = -s * dv[..., 1], s * dv[..., 0]
+    tie = ((a_coef > 0) | ((a_coef == 0) & (b_coef > 0))).astype(jnp.float32)
+    edges = jnp.stack([u[..., 0], u[..., 1], dv[..., 0], dv[..., 1], s, tie], axis=-1)
     # Edge i is opposite vertex i+2: z = (E0 z2 + E1 z0 + E2 z1) / |area2|.
     inv_area = 1.0 / jnp.where(ok, jnp.abs(area2), 1.0)
-    cols += [z[:, 2], z[:, 0], z[:, 1], inv_area]
-    ftab = jnp.stack(cols, axis=1)
+    ftab = jnp.concatenate(
+        [edges.reshape(-1, 18), jnp.roll(z, 1, axis=1), inv_area[:, None]], axis=1
+    )
     # Pixel-centre bounding box, clamped to the window, then in tiles.
-    lo = jnp.ceil(jnp.min(q, axis=1) - 0.5)
-    hi = jnp.floor(jnp.max(q, axis=1) - 0.5)
-    lo = jnp.maximum(lo, 0.0)
-    hi = jnp.minimum(hi, jnp.array([w_img - 1.0, h_img - 1.0]))
+    lo = jnp.maximum(jnp.ceil(jnp.min(q, axis=1) - 0.5), 0.0)
+    hi = jnp.minimum(jnp.floor(jnp.max(q, axis=1) - 0.5), jnp.array([w_img - 1.0, h_img - 1.0]))
     ok = ok & jnp.all(hi >= lo, axis=1)
     lo_i = jnp.where(ok[:, None], lo, 0.0).astype(jnp.int32) // tile
     hi_i = jnp.where(ok[:, None], hi, 0.0).astype(jnp.int32) // tile
-    ntx = hi_i[:, 0] - lo_i[:, 0] + 1
-    nty = hi_i[:, 1] - lo_i[:, 1] + 1
-    ntiles = jnp.where(ok, ntx * nty, 0).astype(jnp.int32)
-    itab = jnp.stack([lo_i[:, 0], lo_i[:, 1], ntx, tri_index], axis=1)
+    n = hi_i - lo_i + 1
+    ntiles = jnp.where(ok, n[:, 0] * n[:, 1], 0).astype(jnp.int32)
+    itab = jnp.stack([lo_i[:, 0], lo_i[:, 1], n[:, 0], tri_index], axis=1)
     return ftab, itab, ntiles
 
 
-def _raster_chunk(keys, base, ftab, itab, starts, ends, size, tile, chunk):
+def _raster_chunk(keys, base, ftab, itab, starts, ends, size, tile, chunk, mode):
     """Test `chunk` (piece, tile) pairs from pair index `base` and depth-test them into keys.
 
     keys: (H*W + 1,) uint64 depth buffer of (depth bits << 32 | triangle index).
@@ -218,10 +209,79 @@ def _raster_chunk(keys, base, ftab, itab, starts, ends, size, tile, chunk):
     inside = inside & (z_ndc >= -1.0) & (depth < 1.0) & (pxi < w_img) & (pyi < h_img)
     inside = inside & live[:, None]
     depth = jnp.maximum(depth, 0.0)  # +0.0 so that the float bits order like the values
-    dbits = jax.lax.bitcast_convert_type(depth, jnp.uint32).astype(jnp.uint64)
-    key = (dbits << jnp.uint64(32)) | it[:, 3:4].astype(jnp.uint32).astype(jnp.uint64)
     pix = jnp.where(inside, pyi * w_img + pxi, w_img * h_img)
+    if mode.depth is not None:  # depth test against the target's existing depth buffer
+        inside = inside & _DEPTH_TESTS[mode.test](depth, mode.depth[pix])
+    key = _key(depth, it[:, 3:4], mode)
+    if mode.after is not None:  # peeling: only fragments at or after the given keys
+        inside = inside & (key >= mode.after[pix])
+    pix = jnp.where(inside, pix, w_img * h_img)
     return keys.at[pix.reshape(-1)].min(key.reshape(-1), mode="drop")
+
+
+_DEPTH_TESTS = {
+    "never": lambda d, b: jnp.zeros_like(d, dtype=bool),
+    "less": lambda d, b: d < b,
+    "less_equal": lambda d, b: d <= b,
+    "equal": lambda d, b: d == b,
+    "greater_equal": lambda d, b: d >= b,
+    "greater": lambda d, b: d > b,
+    "not_equal": lambda d, b: d != b,
+    "always": lambda d, b: jnp.ones_like(d, dtype=bool),
+}
+DEPTH_TESTS = tuple(_DEPTH_TESTS)
+# Which fragment a pixel keeps, per depth test (as a GPU drawing in submission order
+# would): the nearest, the farthest, or the last one drawn; ties go to the first drawn
+# for strict tests and to the last drawn for non-strict ones.
+_SELECT = {
+    "never": ("none", "first"),
+    "less": ("near", "first"),
+    "less_equal": ("near", "last"),
+    "equal": ("none", "last"),
+    "greater_equal": ("far", "last"),
+    "greater": ("far", "first"),
+    "not_equal": ("none", "last"),
+    "always": ("none", "last"),
+}
+
+
+@dataclass(frozen=True)
+class _Mode:
+    """How fragments are keyed: primary (near / far / none), order (first / last)."""
+
+    primary: str = "near"
+    order: str = "first"
+    test: str = "less"
+    depth: jax.Array | None = None  # (H*W + 1,) buffer for the depth test
+    after: jax.Array | None = None  # (H*W + 1,) uint64 keys of the previous layer
+
+
+_EMPTY = 0xFFFFFFFFFFFFFFFF  # no fragment
+
+
+def _key(depth: jax.Array, tri_index: jax.Array, mode: _Mode) -> jax.Array:
+    """uint64 sort key (smaller wins) of fragments: (primary << 32) | order."""
+    dbits = jax.lax.bitcast_convert_type(depth, jnp.uint32)
+    if mode.primary == "far":
+        dbits = jnp.uint32(0xFFFFFFFF) - dbits
+    elif mode.primary == "none":
+        dbits = jnp.zeros_like(dbits)
+    idx = tri_index.astype(jnp.uint32)
+    if mode.order == "last":
+        idx = jnp.uint32(0xFFFFFFFF - 1) - idx
+    return (dbits.astype(jnp.uint64) << jnp.uint64(32)) | idx.astype(jnp.uint64)
+
+
+def _decode(keys: jax.Array, mode: _Mode):
+    """(triangle index, depth or None, covered) from winning keys."""
+    low = (keys & jnp.uint64(0xFFFFFFFF)).astype(jnp.uint32)
+    if mode.order == "last":
+        low = jnp.uint32(0xFFFFFFFF - 1) - low
+    dbits = (keys >> jnp.uint64(32)).astype(jnp.uint32)
+    if mode.primary == "far":
+        dbits = jnp.uint32(0xFFFFFFFF) - dbits
+    depth = jax.lax.bitcast_convert_type(dbits, jnp.float32) if mode.primary != "none" else None
+    return low.astype(jnp.int32), depth
 
 
 def rasterize(
@@ -230,6 +290,8 @@ def rasterize(
     size: tuple[int, int],
     *,
     culling: Culling = "back",
+    depth: jax.Array | None = None,
+    depth_test: str = "less",
     tile: int = 4,
     chunk: int = 8192,
 ) -> Rast:
@@ -241,6 +303,12 @@ def rasterize(
     - `tri`: (T, 3) int32 vertex indices; counter-clockwise (in NDC) is front-facing.
     - `size`: (W, H) image width and height in pixels.
     - `culling`: "back" (default, Minko's), "front" or "none".
+    - `depth`: optional (H, W) float32 existing depth buffer (window depth, 1.0 = far);
+      fragments must pass `depth_test` against it.
+    - `depth_test`: "less" (default), "less_equal", "equal", "greater_equal", "greater",
+      "not_equal", "always" or "never": which fragment each pixel keeps, as a GPU drawing
+      the triangles in order would with depth writes on (the nearest for less, the
+      farthest for greater, the last drawn for equal / not_equal / always).
     - `tile`: side in pixels of the binning tiles (a performance knob).
     - `chunk`: (triangle, tile) pairs processed per loop iteration (a memory knob).
 
@@ -253,62 +321,103 @@ def rasterize(
     """
     if culling not in CULLING_MODES:
         raise ValueError(f"`culling` must be one of {CULLING_MODES}, got {culling!r}")
+    if depth_test not in DEPTH_TESTS:
+        raise ValueError(f"`depth_test` must be one of {DEPTH_TESTS}, got {depth_test!r}")
     w_img, h_img = check_size(size)
+    if depth is not None:
+        depth = jax.lax.stop_gradient(jnp.asarray(depth, jnp.float32))
+        if depth.shape != (h_img, w_img):
+            raise ValueError(
+                f"`depth` must have shape (H, W) = {(h_img, w_img)}, got {depth.shape}"
+            )
+    primary, order = _SELECT[depth_test]
+    tri_id, dep = raster_keys(pos, tri, (w_img, h_img), culling, primary, order, depth,
+                              depth_test, None, tile, chunk)[:2]  # fmt: skip
+    pos = jax.lax.stop_gradient(jnp.asarray(pos, jnp.float32))
+    tri = jnp.asarray(tri).astype(jnp.int32)
+    if dep is None:
+        dep = depth_at(pos, tri, tri_id)
+    bary = barycentrics(pos, tri, tri_id)
+    return Rast(tri_id=tri_id, bary=bary, depth=dep)
+
+
+def raster_keys(pos, tri, size, culling, primary, order, depth, depth_test, after, tile, chunk):
+    """The binned rasterization loop. Returns (tri_id (H, W), depth (H, W) or None,
+    keys (H*W,) uint64 of the kept fragments). `after` (H*W,) uint64 keeps only fragments
+    whose key is >= it (peeling: `next_after(keys)` gives the next layer)."""
+    w_img, h_img = size
     pos = jax.lax.stop_gradient(jnp.asarray(pos, jnp.float32))
     tri = jnp.asarray(tri)
     _check_pos_tri(pos, tri)
     tri = tri.astype(jnp.int32)
     n_tri = tri.shape[0]
+    n_pix = w_img * h_img
     if n_tri == 0 or pos.shape[0] == 0:
-        return _empty(h_img, w_img)
+        with jax.enable_x64(True):
+            keys = jnp.full((n_pix,), jnp.uint64(_EMPTY), jnp.uint64)
+        return jnp.full((h_img, w_img), -1, jnp.int32), None, keys
     v = pos[jnp.clip(tri, 0, pos.shape[0] - 1)]  # (T, 3, 4)
     valid = jnp.all(jnp.isfinite(v), axis=(1, 2))
-    det = jnp.linalg.det(v[..., jnp.array([0, 1, 3])])  # facing, clip space
+    det = _det3(v[..., jnp.array([0, 1, 3])])  # facing, clip space
     valid = valid & (det != 0)
     if culling == "back":
         valid = valid & (det > 0)
     elif culling == "front":
         valid = valid & (det < 0)
+    if depth_test == "never":
+        valid = valid & False
     pieces, ok = _clip_near(v, tri)
     ok = ok & valid[None]
     tri_index = jnp.broadcast_to(jnp.arange(n_tri, dtype=jnp.int32), (2, n_tri))
     ftab, itab, ntiles = _setup(
-        pieces.reshape(2 * n_tri, 3, 4),
-        ok.reshape(-1),
-        tri_index.reshape(-1),
-        (w_img, h_img),
-        tile,
+        pieces.reshape(2 * n_tri, 3, 4), ok.reshape(-1), tri_index.reshape(-1), size, tile
     )
     ends = jnp.cumsum(ntiles)
     starts = ends - ntiles
-    chunk = int(chunk)
-
-    def body(state):
-        base, keys = state
-        keys = _raster_chunk(keys, base, ftab, itab, starts, ends, (w_img, h_img), tile, chunk)
-        return base + chunk, keys
-
     with jax.enable_x64(True):
-        empty = jnp.uint64((int(np.float32(1.0).view(np.uint32)) << 32) | 0xFFFFFFFF)
-        keys = jnp.full((w_img * h_img + 1,), empty, jnp.uint64)
+        empty = jnp.uint64(_EMPTY)
+        pad = lambda a, fill: jnp.concatenate([a.reshape(-1), jnp.full((1,), fill, a.dtype)])
+        mode = _Mode(
+            primary, order, depth_test,
+            None if depth is None else pad(depth, 1.0),
+            None if after is None else pad(after, empty),
+        )  # fmt: skip
+
+        def body(state):
+            base, keys = state
+            keys = _raster_chunk(keys, base, ftab, itab, starts, ends, size, tile, chunk, mode)
+            return base + chunk, keys
+
+        keys = jnp.full((n_pix + 1,), empty, jnp.uint64)
         _, keys = jax.lax.while_loop(lambda st: st[0] < ends[-1], body, (jnp.int32(0), keys))
         keys = keys[:-1]
-        tri_id = (keys & jnp.uint64(0xFFFFFFFF)).astype(jnp.uint32).astype(jnp.int32)
-        dbits = (keys >> jnp.uint64(32)).astype(jnp.uint32)
-    covered = keys != empty
-    tri_id = jnp.where(covered, tri_id, -1).reshape(h_img, w_img)
-    depth = jax.lax.bitcast_convert_type(dbits, jnp.float32)
-    depth = jnp.where(covered, depth, 1.0).reshape(h_img, w_img)
+        idx, dep = _decode(keys, mode)
+        covered = keys != empty
+    tri_id = jnp.where(covered, idx, -1).reshape(h_img, w_img)
+    if dep is not None:
+        dep = jnp.where(covered, dep, 1.0).reshape(h_img, w_img)
+    return tri_id, dep, keys
+
+
+def next_after(keys: jax.Array) -> jax.Array:
+    """The `after` bound of the layer following the one whose kept keys are `keys`."""
+    with jax.enable_x64(True):
+        empty = jnp.uint64(_EMPTY)
+        return jnp.where(keys == empty, empty, keys + jnp.uint64(1))
+
+
+def depth_at(pos: jax.Array, tri: jax.Array, tri_id: jax.Array) -> jax.Array:
+    """(H, W) window depth of triangle `tri_id` at each pixel centre (1.0 where none)."""
     bary = barycentrics(pos, tri, tri_id)
-    return Rast(tri_id=tri_id, bary=bary, depth=depth)
+    t = jnp.where(tri_id >= 0, tri_id, 0)
+    v = pos[tri[t]] if tri.shape[0] else jnp.ones(tri_id.shape + (3, 4))
+    z = jnp.sum(bary * v[..., 2], -1) / jnp.where(tri_id >= 0, jnp.sum(bary * v[..., 3], -1), 1.0)
+    return jnp.where(tri_id >= 0, z * 0.5 + 0.5, 1.0)
 
 
-def _empty(h: int, w: int) -> Rast:
-    return Rast(
-        tri_id=jnp.full((h, w), -1, jnp.int32),
-        bary=jnp.zeros((h, w, 3), jnp.float32),
-        depth=jnp.ones((h, w), jnp.float32),
-    )
+def _det3(m: jax.Array) -> jax.Array:
+    """Determinant of (..., 3, 3) matrices (rows are vertices)."""
+    return jnp.sum(m[..., 0, :] * jnp.cross(m[..., 1, :], m[..., 2, :]), axis=-1)
 
 
 def pixel_ndc(size: tuple[int, int]) -> jax.Array:

@@ -16,16 +16,26 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _compile
 from ._antialias import antialias
 from ._camera import Camera
 from ._compile import FragmentContext, Program, eval_fragment, eval_uniforms, eval_vertex
 from ._ops import canonical_name
-from ._raster import CULLING_MODES, barycentrics, check_size, pixel_ndc, rasterize
+from ._raster import (
+    _SELECT,
+    CULLING_MODES,
+    Rast,
+    check_size,
+    depth_at,
+    next_after,
+    pixel_ndc,
+    raster_keys,
+)
+from ._states import States, blend, make_states
 from ._texture import construct_mip, texture
 
 
@@ -75,13 +85,14 @@ def check_params(prog: Program, params: Mapping[str, Any] | None) -> dict[str, j
     return out
 
 
-def _check_textures(prog: Program, textures: Mapping[str, Any] | None):
+def _check_textures(needed: tuple[str, ...], textures: Mapping[str, Any] | None):
+    """Validate {name: (H, W, C) array} against the texture names a shader samples."""
     textures = dict(textures or {})
-    unknown = sorted(set(textures) - set(prog.textures))
+    unknown = sorted(set(textures) - set(needed))
     if unknown:
-        valid = ", ".join(prog.textures) or "(this shader samples none)"
+        valid = ", ".join(needed) or "(this shader samples none)"
         raise ValueError(f"unknown texture(s) {unknown}; the shader samples: {valid}")
-    missing = [t for t in prog.textures if t not in textures]
+    missing = [t for t in needed if t not in textures]
     if missing:
         raise ValueError(
             f"the shader samples texture(s) {missing} but `textures` does not give them; "
@@ -218,53 +229,167 @@ def _texture_hook(textures: dict, mips: dict):
 # The draw
 
 
-def draw(prog: Program, size, culling: str, params, attrs, tri, cam, textures, time, transform):
-    """Run one draw, traced (no validation). Returns (rgba (H,W,4), alive-mask (H,W),
-    rast, clip positions (V,4))."""
-    TRACES["render"] += 1
+class _Draw:
+    """One draw's vertex stage, rasterization and fragment stage, traced (no validation)."""
+
+    def __init__(self, prog: Program, size, states: States, params, attrs, tri, cam, textures,
+                 time, transform):  # fmt: skip
+        TRACES["render"] += 1
+        self.prog, self.size, self.st, self.tri, self.textures = prog, size, states, tri, textures
+        self.uni = eval_uniforms(prog, params, _builtins(cam, transform, size, time))
+        n_vert = next(iter(attrs.values())).shape[0]
+        self.clip, self.vary = jax.vmap(lambda a, i: eval_vertex(prog, self.uni, a, i))(
+            attrs, jnp.arange(n_vert, dtype=jnp.int32)
+        )
+        mips = {
+            ins.attrs[0]: construct_mip(textures[ins.attrs[0]])
+            for ins in prog.instrs
+            if ins.op == "sample_texture" and ins.attrs[2] != "none"
+        }
+        self.hooks = {
+            "bary": persp_bary,
+            "edge_distance": _edge_distance(size),
+            "fragment_position": _fragment_position(size),
+            "texture": _texture_hook(textures, mips),
+        }
+
+    def raster(self, depth=None, after=None, order_only=False):
+        """(tri_id (H, W), depth (H, W), keys) of the fragments this draw keeps."""
+        st = self.st
+        primary, order = ("none", "first") if order_only else _SELECT[st.depth_test]
+        tri_id, dep, keys = raster_keys(
+            self.clip, self.tri, self.size, st.culling, primary, order, depth, st.depth_test,
+            after, 4, 8192,
+        )  # fmt: skip
+        if dep is None:
+            dep = depth_at(jax.lax.stop_gradient(self.clip), self.tri, tri_id)
+        return tri_id, dep, keys
+
+    def shade(self, tri_id):
+        """(rgba (H, W, 4), alive (H, W)) of the fragments of `tri_id` (0 where none)."""
+        w_img, h_img = self.size
+        prog, uni, tri = self.prog, self.uni, self.tri
+        covered = (tri_id >= 0).reshape(-1)
+        t = jnp.where(covered, tri_id.reshape(-1), 0)
+        tri_clip = self.clip[tri[t]] if tri.shape[0] else jnp.zeros((t.shape[0], 3, 4))
+        k = self.vary.shape[-1]
+        tri_vary = self.vary[tri[t]] if tri.shape[0] else jnp.zeros((t.shape[0], 3, k))
+
+        def one(p, tc, tv):
+            ctx = FragmentContext(prog, uni, tc, tv, self.size, self.textures, self.hooks)
+            return eval_fragment(ctx, p)
+
+        rgba, alive = jax.vmap(one)(pixel_ndc(self.size).reshape(-1, 2), tri_clip, tri_vary)
+        rgba = jnp.where(covered[:, None], rgba, 0.0).reshape(h_img, w_img, 4)
+        alive = jnp.where(covered, alive, 0.0).reshape(h_img, w_img)
+        return rgba, alive
+
+    def write(self, new, old):
+        mask = jnp.array(self.st.color_mask)
+        return jnp.where(mask, new, old)
+
+
+def draw_into(d: _Draw, color: jax.Array, depth: jax.Array):
+    """Composite one draw into a target: (color (H, W, 4), depth (H, W)) -> new pair.
+
+    Opaque draws without `kill` keep one fragment per pixel (chosen by the depth test).
+    Draws that blend, or that kill fragments, are peeled into layers: blended fragments
+    are composited in primitive submission order, as a GPU does; killed fragments reveal
+    what is behind them (front-to-back, so the forward image is exact and the kill's
+    surrogate derivative flows). Peeling runs at most `max_layers` layers; more raises.
+    """
+    st = d.st
+    if st.opaque and not d.prog.kills:
+        tri_id, dep, _ = d.raster(depth=depth)
+        rgba, _ = d.shade(tri_id)
+        covered = (tri_id >= 0)[..., None]
+        out = jnp.where(covered, d.write(rgba, color), color)
+        if st.antialias:
+            out = antialias(out, Rast(tri_id, jnp.zeros(tri_id.shape + (3,)), dep), d.clip, d.tri)
+        new_depth = jnp.where(covered[..., 0] & st.depth_write, dep, depth)
+        return out, new_depth
+    if st.opaque:
+        return _peel_front_to_back(d, color, depth)
+    return _peel_in_order(d, color, depth)
+
+
+def _layers(d: _Draw, step, carry, depth_of):
+    """Run `carry = step(carry, tri_id, dep)` over successive layers of fragments.
+
+    A bounded `lax.scan` (so reverse-mode AD works) whose layers stop costing once no
+    pixel has a fragment left (`lax.cond`). `depth_of(carry)` is the depth buffer the
+    layer's fragments are tested against. Raises if fragments remain after `max_layers`.
+    """
+    n_pix = d.size[0] * d.size[1]
+    order_only = not d.st.opaque  # blending: submission order; opaque kill: nearest first
+    with jax.enable_x64(True):
+        after0 = jnp.zeros((n_pix,), jnp.uint64)
+
+    def layer(args):
+        carry, after = args
+        tri_id, dep, keys = d.raster(depth=depth_of(carry), after=after, order_only=order_only)
+        return step(carry, tri_id, dep), next_after(keys), jnp.any(tri_id >= 0)
+
+    def body(state, _):
+        carry, after, live = state
+        skip = lambda a: (a[0], a[1], jnp.bool_(False))
+        return jax.lax.cond(live, layer, skip, (carry, after)), None
+
+    init = (carry, after0, jnp.bool_(True))
+    (carry, after, live), _ = jax.lax.scan(body, init, None, length=d.st.max_layers)
+    tri_id, _, _ = d.raster(depth=depth_of(carry), after=after, order_only=order_only)
+    more = live & jnp.any(tri_id >= 0)
+    return eqx.error_if(carry, more, _TOO_MANY_LAYERS.format(d.st.max_layers))
+
+
+_TOO_MANY_LAYERS = (
+    "a draw has more than max_layers={} overlapping fragments at some pixel; raise "
+    "`max_layers` of the pass (nothing was dropped: this is an error, not a truncation)"
+)
+
+
+def _peel_in_order(d: _Draw, color, depth):
+    """Blended draw: composite every fragment in submission order."""
+
+    def step(carry, tri_id, dep):
+        color, depth = carry
+        rgba, alive = d.shade(tri_id)
+        covered = (tri_id >= 0)[..., None]
+        blended = d.write(blend(rgba, color, d.st.blending), color)
+        color = jnp.where(covered, color + alive[..., None] * (blended - color), color)
+        keep = (tri_id >= 0) & (alive > 0.5) & d.st.depth_write
+        return color, jnp.where(keep, dep, depth)
+
+    return _layers(d, step, (color, depth), lambda c: c[1])
+
+
+def _peel_front_to_back(d: _Draw, color, depth):
+    """Opaque draw with kill: the nearest surviving fragment, composited front to back
+    with the alive flag as coverage (exact forward, surrogate derivative of the kill)."""
+
+    def step(carry, tri_id, dep):
+        acc, trans, best = carry
+        rgba, alive = d.shade(tri_id)
+        covered = tri_id >= 0
+        a = jnp.where(covered, alive, 0.0)
+        acc = acc + (trans * a)[..., None] * d.write(rgba, color)
+        best = jnp.where(covered & (alive > 0.5) & (trans > 0.5), dep, best)
+        return acc, trans * (1.0 - a), best
+
+    init = (jnp.zeros_like(color), jnp.ones(depth.shape, jnp.float32), depth)
+    acc, trans, best = _layers(d, step, init, lambda c: depth)
+    return acc + trans[..., None] * color, (best if d.st.depth_write else depth)
+
+
+def _render_impl(prog, size, states, params, attrs, tri, cam, textures, bg, time, xf):
+    d = _Draw(prog, size, states, params, attrs, tri, cam, textures, time, xf)
     w_img, h_img = size
-    uni = eval_uniforms(prog, params, _builtins(cam, transform, size, time))
-    n_vert = next(iter(attrs.values())).shape[0]
-    clip, vary = jax.vmap(lambda a, i: eval_vertex(prog, uni, a, i))(
-        attrs, jnp.arange(n_vert, dtype=jnp.int32)
-    )
-    rast = rasterize(clip, tri, size, culling=culling)
-    covered = rast.tri_id >= 0
-    t = jnp.where(covered, rast.tri_id, 0).reshape(-1)
-    tri_clip = clip[tri[t]] if tri.shape[0] else jnp.zeros((t.shape[0], 3, 4))
-    tri_vary = vary[tri[t]] if tri.shape[0] else jnp.zeros((t.shape[0], 3, vary.shape[-1]))
-    mips = {
-        ins.attrs[0]: construct_mip(textures[ins.attrs[0]])
-        for ins in prog.instrs
-        if ins.op == "sample_texture" and ins.attrs[2] != "none"
-    }
-    hooks = {
-        "bary": persp_bary,
-        "edge_distance": _edge_distance(size),
-        "fragment_position": _fragment_position(size),
-        "texture": _texture_hook(textures, mips),
-    }
-
-    def shade(p, tc, tv):
-        ctx = FragmentContext(prog, uni, tc, tv, size, textures, hooks)
-        return eval_fragment(ctx, p)
-
-    p = pixel_ndc(size).reshape(-1, 2)
-    rgba, alive = jax.vmap(shade)(p, tri_clip, tri_vary)
-    rgba = jnp.where(covered.reshape(-1, 1), rgba, 0.0).reshape(h_img, w_img, 4)
-    alive = jnp.where(covered.reshape(-1), alive, 0.0).reshape(h_img, w_img)
-    return rgba, alive, rast, clip
-
-
-def _render_impl(prog, size, culling, aa, params, attrs, tri, cam, textures, bg, time, xf):
-    rgba, alive, rast, clip = draw(prog, size, culling, params, attrs, tri, cam, textures, time, xf)
-    img = bg + alive[..., None] * (rgba - bg)
-    if aa:
-        img = antialias(img, rast, clip, tri)
+    color = jnp.broadcast_to(bg, (h_img, w_img, 4))
+    img, _ = draw_into(d, color, jnp.ones((h_img, w_img), jnp.float32))
     return img
 
 
-_render_jit = jax.jit(_render_impl, static_argnums=(0, 1, 2, 3))
+_render_jit = jax.jit(_render_impl, static_argnums=(0, 1, 2))
 
 
 def render(
@@ -312,7 +437,7 @@ def render(
     if not isinstance(camera, Camera):
         raise TypeError(f"`camera` must be a jaxshade.Camera, got {type(camera).__name__}")
     pvals = check_params(prog, params)
-    tex = _check_textures(prog, textures)
+    tex = _check_textures(prog.textures, textures)
     attrs, tri = mesh_inputs(prog, mesh)
     bg = jnp.asarray(background, jnp.float32)
     if bg.shape == (3,):
@@ -322,13 +447,11 @@ def render(
     xf = jnp.eye(4, dtype=jnp.float32) if transform is None else jnp.asarray(transform, jnp.float32)
     if xf.shape != (4, 4):
         raise ValueError(f"`transform` must be a (4, 4) matrix, got shape {xf.shape}")
+    states = make_states(culling=culling, antialias=antialias)
     return _render_jit(
-        prog, (w_img, h_img), culling, bool(antialias), pvals, attrs, tri, camera, tex, bg,
+        prog, (w_img, h_img), states, pvals, attrs, tri, camera, tex, bg,
         jnp.asarray(time, jnp.float32), xf,
     )  # fmt: skip
-
-
-_ = (_compile, barycentrics)
 
 
 def evaluate_vertices(

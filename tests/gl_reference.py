@@ -132,13 +132,13 @@ def render_gl(
     to `background`; no blending. Returns (H, W, 4) float32 with row 0 on top, and also the
     (H, W) float32 window depth if return_depth.
     """
-    import moderngl
-
     if culling not in ("back", "front", "none"):
         raise ValueError(f"culling must be 'back', 'front' or 'none', not {culling!r}")
     if interpolation not in ("smooth", "flat", "noperspective"):
         raise ValueError(f"unknown interpolation {interpolation!r}")
-    ctx = get_context()
+    ctx = get_context()  # raises GLUnavailable first
+    import moderngl
+
     W, H = (int(s) for s in size)
     pos = np.asarray(pos, np.float32).reshape(-1, 4)
     tri = np.asarray(tri, np.int64).reshape(-1, 3)

@@ -87,7 +87,7 @@ def fragments(pos, tri, size, culling="back", subpixel=SUBPIXEL):
     """Yield (t, rows, cols, z_ndc, bary) of every covered pixel of every fan piece.
 
     Before the far/near discard and the depth test. Pieces of one triangle never overlap.
-    `subpixel` changes the snapping grid (256 models llvmpipe's 8 sub-pixel bits).
+    `subpixel` changes the snapping grid (256: llvmpipe's coverage grid; None: no snapping).
     """
     assert culling in ("back", "front", "none"), culling
     W, H = size

@@ -1,0 +1,1 @@
+def cli_main(*a): raise NotImplementedError

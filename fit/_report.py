@@ -1,0 +1,1 @@
+def report_image(*a, **k): raise NotImplementedError

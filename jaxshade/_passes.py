@@ -1,0 +1,200 @@
+"""Multi-pass rendering and render to texture, all inside one `jax.jit`.
+
+    shadow = js.Pass(depth_shader, mesh, light_camera, target="shadow_map", size=(512, 512))
+    lit = js.Pass(lit_shader, mesh, camera)            # samples "shadow_map" / "shadow_map.depth"
+    img = js.render_passes([shadow, lit], size=(256, 256))
+
+Each `Pass` is one draw with its own render states. Passes run in descending `priority`
+(Minko's order), ties in list order. A pass with `target="name"` draws into an
+off-screen colour + depth target (cleared to `clear` on first use) that later passes
+sample as the textures `"name"` (RGBA) and `"name.depth"` (window depth, in every
+channel). Several passes may draw into the same target: they depth-test against it. A
+pass without a target draws to the screen. Everything is differentiable across passes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from ._camera import Camera
+from ._raster import check_size
+from ._render import (
+    _check_textures,
+    _Draw,
+    _program,
+    check_params,
+    draw_into,
+    mesh_inputs,
+)
+from ._states import make_states
+
+
+@dataclass
+class Pass:
+    """One draw of a multi-pass effect. See the module docstring.
+
+    **Arguments:** `shader`, `mesh`, `camera` (default `Camera.look_at()`), `target`
+    (texture name, or None for the screen), `size` (W, H) of the target (default the
+    screen size), `params`, `blending` (preset or (src, dst) factors), `depth_test`,
+    `depth_write`, `culling` (default the shader's), `color_mask`, `priority` (higher runs
+    first), `transform` (4, 4) local-to-world, `clear` RGBA the target is cleared to,
+    `antialias`, `max_layers` (bound on overlapping blended fragments), `name`.
+    """
+
+    shader: Any
+    mesh: Any
+    camera: Camera | None = None
+    target: str | None = None
+    size: tuple[int, int] | None = None
+    params: Mapping[str, Any] | None = None
+    blending: Any = "opaque"
+    depth_test: str = "less"
+    depth_write: bool = True
+    culling: str | None = None
+    color_mask: tuple[bool, bool, bool, bool] = (True, True, True, True)
+    priority: float = 0.0
+    transform: Any = None
+    clear: Any = (0.0, 0.0, 0.0, 1.0)
+    antialias: bool = True
+    max_layers: int = 64
+    name: str | None = None
+    _index: int = field(default=0, repr=False)
+
+    @property
+    def label(self) -> str:
+        return self.name or f"pass {self._index} ({type(self.shader).__name__})"
+
+
+def order_passes(passes: Sequence[Pass]) -> list[Pass]:
+    """Passes sorted by descending priority (stable), each labelled with its index."""
+    for i, p in enumerate(passes):
+        if not isinstance(p, Pass):
+            raise TypeError(f"passes[{i}] must be a jaxshade.Pass, got {type(p).__name__}")
+        p._index = i
+    return sorted(passes, key=lambda p: -float(p.priority))
+
+
+def _texture_sources(ordered: list[Pass], user: Mapping[str, Any]) -> list[dict[str, str]]:
+    """For each pass, texture name -> "user" or "target"; raise on missing or cycles."""
+    written_by: dict[str, Pass] = {}
+    for p in ordered:
+        if p.target is not None:
+            written_by.setdefault(p.target, p)
+    out, done = [], set()
+    for p in ordered:
+        sources = {}
+        for tex in _program(p.shader).textures:
+            base = tex[: -len(".depth")] if tex.endswith(".depth") else tex
+            if base in done:
+                sources[tex] = "target"
+            elif tex in user:
+                sources[tex] = "user"
+            elif base in written_by:
+                w = written_by[base]
+                raise ValueError(
+                    f"{p.label} samples texture {tex!r}, written by {w.label}, which does not "
+                    "run before it (a cycle, or the wrong priorities): give the writing pass "
+                    "a higher priority"
+                )
+            else:
+                targets = ", ".join(sorted(written_by)) or "none"
+                raise ValueError(
+                    f"{p.label} samples texture {tex!r}, which no earlier pass writes (targets: "
+                    f"{targets}) and `textures` does not give"
+                )
+        out.append(sources)
+        if p.target is not None:
+            done.add(p.target)
+    return out
+
+
+def render_passes(
+    passes: Sequence[Pass],
+    size: tuple[int, int] = (256, 256),
+    background=(0.0, 0.0, 0.0, 1.0),
+    textures: Mapping[str, Any] | None = None,
+    *,
+    time=0.0,
+    return_targets: bool = False,
+):
+    """Render a list of passes (one jit) and return the screen image (H, W, 4) float32.
+
+    With `return_targets=True`, also return {target name: (colour (h, w, 4), depth (h, w))}.
+    """
+    w_img, h_img = check_size(size)
+    ordered = order_passes(passes)
+    user = dict(textures or {})
+    sources = _texture_sources(ordered, user)
+    statics, dyn = [], []
+    for p, src in zip(ordered, sources, strict=True):
+        prog = _program(p.shader)
+        culling = p.culling or getattr(p.shader, "culling", "back")
+        st = make_states(p.blending, p.depth_test, p.depth_write, culling, p.color_mask,
+                         p.antialias, p.max_layers)  # fmt: skip
+        tsize = check_size(p.size) if p.size is not None else (w_img, h_img)
+        if p.target is None and tsize != (w_img, h_img):
+            raise ValueError(f"{p.label} draws to the screen, so its size must be {size}")
+        user_tex = {k: user[k] for k, v in src.items() if v == "user"}
+        tex = _check_textures(tuple(user_tex), user_tex)
+        attrs, tri = mesh_inputs(prog, p.mesh)
+        cam = Camera.look_at() if p.camera is None else p.camera
+        xf = jnp.eye(4) if p.transform is None else jnp.asarray(p.transform, jnp.float32)
+        clear = _rgba(p.clear, f"{p.label}: `clear`")
+        statics.append((prog, tsize, st, p.target, tuple(sorted(src.items()))))
+        dyn.append((check_params(prog, p.params), attrs, tri, cam, tex, xf, clear))
+    bg = _rgba(background, "`background`")
+    screen, targets = _passes_jit(tuple(statics), (w_img, h_img), dyn, bg,
+                                  jnp.asarray(time, jnp.float32))  # fmt: skip
+    return (screen, targets) if return_targets else screen
+
+
+def _rgba(x, what: str) -> jax.Array:
+    arr = jnp.asarray(x, jnp.float32)
+    if arr.shape == (3,):
+        arr = jnp.concatenate([arr, jnp.ones((1,))])
+    if arr.shape != (4,):
+        raise ValueError(f"{what} must be RGBA (4 numbers), got shape {arr.shape}")
+    return arr
+
+
+def _as_texture(depth: jax.Array) -> jax.Array:
+    d = depth[..., None]
+    return jnp.concatenate([d, d, d, jnp.ones_like(d)], axis=-1)
+
+
+def _passes_impl(statics, size, dyn, bg, time):
+    w_img, h_img = size
+    screen = (jnp.broadcast_to(bg, (h_img, w_img, 4)), jnp.ones((h_img, w_img), jnp.float32))
+    targets: dict[str, tuple[jax.Array, jax.Array]] = {}
+    for (prog, tsize, st, target, src), (params, attrs, tri, cam, tex, xf, clear) in zip(
+        statics, dyn, strict=True
+    ):
+        tex = dict(tex)
+        for name, kind in src:
+            if kind == "target":
+                base = name[: -len(".depth")] if name.endswith(".depth") else name
+                col, dep = targets[base]
+                tex[name] = _as_texture(dep) if name.endswith(".depth") else col
+        if target is None:
+            color, depth = screen
+        elif target in targets:
+            color, depth = targets[target]
+        else:
+            tw, th = tsize
+            color = jnp.broadcast_to(clear, (th, tw, 4))
+            depth = jnp.ones((th, tw), jnp.float32)
+        d = _Draw(prog, tsize, st, params, attrs, tri, cam, tex, time, xf)
+        out = draw_into(d, color, depth)
+        if target is None:
+            screen = out
+        else:
+            targets[target] = out
+    return screen[0], targets
+
+
+_passes_jit = jax.jit(_passes_impl, static_argnums=(0, 1))
