@@ -2,26 +2,28 @@
 
 The objective is the pixel residual r = sqrt(w) * (render(x(z)) - target), stacked over
 every view (camera, time) and every used channel (RGB for an (H, W, 3) target, RGBA for
-(H, W, 4)), with weights w = mask / (sum(mask) * channels * views), so that
-sum(r^2) is the mean squared error over the used pixels: the reported `loss`.
+(H, W, 4)), with weights w = mask / (sum(mask) * channels * views), so that sum(r^2) is
+the mean squared error over the used pixels: the reported `loss`. `z` is the flat
+unconstrained vector of `_params.py` (bounds by a change of variables).
 
-Solvers (`SOLVERS`), all stepped by hand (`solver.init`, `solver.step`,
-`solver.terminate`, each one compiled `equinox.filter_jit`) so that the progress bar,
-the loss history and the render count are kept:
+Solvers (`SOLVERS`), stepped by hand (`solver.init`, `solver.step`, `solver.terminate`,
+each compiled once with `equinox.filter_jit`, at module level so later fits of the same
+structure reuse them) to drive the progress bar, keep the loss history and count renders:
 
 - "levenberg-marquardt" (default): `optimistix.LevenbergMarquardt` on r, as
-  `optimistix.least_squares` would run it; the Jacobian is forward mode (`jax.linearize`).
-- "bfgs": `optimistix.BFGS` on the loss, as `optimistix.minimise` would.
+  `optimistix.least_squares` runs it; its Jacobian is forward mode (`jax.linearize`).
+- "bfgs": `optimistix.BFGS` on the loss, as `optimistix.minimise` runs it.
 - "nelder-mead": `optimistix.NelderMead` on the loss, the derivative-free baseline.
 
-Counting renders (`FitResult.renders`): a render is one forward image evaluation of
-every view; forward-mode derivatives over k scalars add k (a Jacobian is its forward
-plus k tangents), one reverse-mode gradient adds 1. So a Levenberg-Marquardt step costs
-1 + k, a BFGS step 2, a Nelder-Mead step 2 (reflection and the expansion or contraction
-it leads to) plus k + 1 when it shrinks the simplex (its first step evaluates the k + 1
-starting vertices). The start check (a Jacobian: 1 + k), the integer scans (one per
-candidate) and the final loss (1) are counted too. Linear solves that reuse a Jacobian
-are not renders.
+Counting renders (`FitResult.renders`): a render is one forward image evaluation (of
+every view, whatever `supersample`). A forward-mode derivative over k scalars adds k (a
+Jacobian counts as its forward plus k tangents), a reverse-mode gradient adds 1. So a
+Levenberg-Marquardt step costs 1 + k, a BFGS step 2, a Nelder-Mead step 2 (the
+reflection, then the expansion or contraction it leads to) plus k + 1 when it shrinks
+the simplex (its first step evaluates the k + 1 starting vertices). The start and end
+checks (a Jacobian each: 1 + k) and the integer scans (1 per candidate) count too;
+linear solves that reuse a Jacobian do not. k counts every component of z, frozen ones
+included (their tangents are computed, and are zero).
 """
 
 from __future__ import annotations
@@ -42,19 +44,18 @@ import optimistix as optx
 import jaxshade as js
 from jaxshade._compile import Program
 
-from ._params import Packing, Transform, canonical, check_names, pack, resolve_bounds
+from ._params import Packing, Transform, check_names, pack, resolve_bounds
 
 
-__all__ = ["SOLVERS", "FitResult", "fit"]
+__all__ = ["SOLVERS", "FitResult", "downsample", "fit"]
 
 SOLVERS = ("levenberg-marquardt", "bfgs", "nelder-mead")
 """The solver names `fit` accepts."""
 
 _RENDER_KWARGS = ("textures", "time", "transform", "culling", "antialias")
 _TAGS: frozenset = frozenset()
-_SHORT_SOLVE = 10  # steps of the continuous solve that precedes an integer scan
-_SCAN_CHUNK = 16  # integer candidates evaluated per vmap (padded: one compile)
-_MAX_CANDIDATES = 64  # above this, integers are scanned coarse to fine
+_SCAN_CHUNK = 16  # integer candidates per vmap (the last chunk is padded: one compile)
+_MAX_CANDIDATES = 64  # above this many, an integer is scanned coarse to fine
 
 
 @dataclass
@@ -63,17 +64,17 @@ class FitResult:
 
     - `params`: {name: value} of the fitted parameters: a float, a tuple of floats, or an
       int for an integer parameter.
-    - `loss`: the final mean squared error over the used pixels (float; NaN or inf only
-      when `success` is False).
+    - `loss`: the final mean squared error over the used pixels (a float; NaN or inf
+      only when `success` is False).
     - `steps`: solver steps taken, every phase and pyramid level together.
     - `success`: optimistix reported success for the last solve AND the loss is finite.
-    - `history`: the loss after each step (index 0: the start); losses of a coarse
-      pyramid level are those of that level's images.
-    - `renders`: forward image evaluations, derivatives included (see the module doc).
-    - `status`: a readable sentence: how the fit ended.
+    - `history`: the loss after each step (index 0: the start). A coarse pyramid level
+      logs the loss of its own (smaller) images.
+    - `renders`: image evaluations, derivatives included (see the module docstring).
+    - `status`: a readable sentence saying how the fit ended.
     - `insensitive`: fitted parameters whose derivative was exactly zero at every pixel
       at the start; they keep their start values and the solve goes on without them.
-    - `start`: {name: value} of every shader parameter at the start (init and defaults).
+    - `start`: {name: value} of every shader parameter at the start (init over defaults).
     - `seconds`: wall time of the fit, compilation included.
     """
 
@@ -107,20 +108,36 @@ def _fmt(v) -> str:
 
 
 # --------------------------------------------------------------------------------------
-# The objective: a static description (hashable) plus its data (a pytree of arrays)
+# The objective: a static description (hashable) and its data (a pytree of arrays)
+
+
+class _MeshData(eqx.Module):
+    """A mesh as (treedef, leaves). `jaxshade.Mesh` flattens differently once a leaf is
+    None, so equinox's partition/combine cannot rebuild it; its treedef is static here."""
+
+    treedef: Any = eqx.field(static=True)
+    leaves: tuple[jax.Array, ...]
+
+    @classmethod
+    def of(cls, mesh) -> _MeshData:
+        leaves, treedef = jax.tree_util.tree_flatten(mesh)
+        return cls(treedef, tuple(jnp.asarray(x) for x in leaves))
+
+    def mesh(self):
+        return jax.tree_util.tree_unflatten(self.treedef, self.leaves)
 
 
 class _View(eqx.Module):
     camera: js.Camera
-    time: jax.Array
+    time: jax.Array  # () float32
     target: jax.Array  # (H, W, C) float32
     sqrt_weight: jax.Array  # (H, W, 1) float32
 
 
 class _Data(eqx.Module):
-    fixed: dict[str, jax.Array]  # every parameter not in z (integers included), flat
-    transform_z: Transform
-    mesh: Any
+    fixed: dict[str, jax.Array]  # every parameter not in z, flat float32
+    tf: Transform
+    mesh: _MeshData
     views: tuple[_View, ...]
     textures: dict[str, jax.Array]
     background: jax.Array
@@ -136,21 +153,24 @@ class _Problem(eqx.Module):
     channels: int = eqx.field(static=True)
     culling: str = eqx.field(static=True)
     antialias: bool = eqx.field(static=True)
+    supersample: int = eqx.field(static=True)
 
     def params(self, z: jax.Array, data: _Data) -> dict[str, jax.Array]:
-        return {**data.fixed, **self.packing.from_z(z, data.transform_z)}
+        return {**data.fixed, **self.packing.from_z(z, data.tf)}
 
     def images(self, z: jax.Array, data: _Data) -> list[jax.Array]:
-        """One (H, W, 4) float32 render per view."""
-        p = self.params(z, data)
-        return [
-            js.render(
-                self.prog, data.mesh, v.camera, self.size, p, data.textures, data.background,
+        """One (H, W, 4) float32 render per view (box-filtered from s x s samples)."""
+        p, s = self.params(z, data), self.supersample
+        (w, h), mesh = self.size, data.mesh.mesh()
+        out = []
+        for v in data.views:
+            img = js.render(
+                self.prog, mesh, v.camera, (w * s, h * s), p, data.textures, data.background,
                 time=v.time, transform=data.transform, culling=self.culling,
                 antialias=self.antialias,
             )  # fmt: skip
-            for v in data.views
-        ]
+            out.append(img if s == 1 else img.reshape(h, s, w, s, 4).mean(axis=(1, 3)))
+        return out
 
     def residuals(self, z: jax.Array, data: _Data) -> jax.Array:
         """(n,) float32 weighted residuals; their sum of squares is the loss."""
@@ -186,24 +206,19 @@ class _LossFn(eqx.Module):
 
 @eqx.filter_jit
 def _jacobian(problem: _Problem, z, data):
-    """(residuals (n,), Jacobian (n, k)) by forward mode: 1 + k renders."""
+    """(loss (), Jacobian of the residuals (n, k)) by forward mode: 1 + k renders."""
     f = lambda zz: (problem.residuals(zz, data),) * 2
     jac, r = jax.jacfwd(f, has_aux=True)(z)
-    return r, jac
+    return jnp.sum(r * r), jac
 
 
 @eqx.filter_jit
-def _loss(problem: _Problem, z, data):
-    return problem.loss(z, data)
-
-
-@eqx.filter_jit
-def _scan_losses(problem: _Problem, z, data, name: str, values):
-    """Loss for each value (m,) of the integer parameter `name`: one vmap."""
+def _scan_losses(problem: _Problem, z, data, index: int, size: int, values):
+    """Loss (m,) with components index:index+size of z frozen at each of `values` (m,)."""
+    sl = slice(index, index + size)
 
     def one(v):
-        fixed = {**data.fixed, name: jnp.reshape(v, (1,))}
-        return problem.loss(z, eqx.tree_at(lambda d: d.fixed, data, fixed))
+        return problem.loss(z, eqx.tree_at(lambda d: d.tf, data, data.tf.freeze(sl, v)))
 
     return jax.vmap(one)(values)
 
@@ -243,7 +258,7 @@ def _state_loss(state) -> jax.Array:
 
 
 def _trial_finite(state) -> jax.Array:
-    """False when the point the solver will evaluate next is not finite."""
+    """False when the point the solver evaluates next is not finite."""
     trial = getattr(state, "y_eval", None)
     if trial is None:
         trial = getattr(state, "simplex", None)
@@ -258,93 +273,19 @@ def _make_solver(name: str, rtol: float, atol: float):
     return optx.NelderMead(rtol=rtol, atol=atol)
 
 
-# --------------------------------------------------------------------------------------
-# One continuous solve
-
-
-@dataclass
-class _Log:
-    """What the phases accumulate: steps, renders, the loss history, the last status."""
-
-    history: list[float]
-    steps: int = 0
-    renders: int = 0
-    bar: Any = None
-
-
-@dataclass
-class _Solved:
-    z: np.ndarray
-    success: bool
-    status: str
-    finite: bool
-
-
-def _solve(problem: _Problem, data: _Data, z0: np.ndarray, solver_name: str, rtol, atol,
-           max_steps: int, log: _Log, label: str) -> _Solved:  # fmt: skip
-    """Run one solver from z0 for at most `max_steps` steps; log steps and losses."""
-    k = problem.packing.size
-    solver = _make_solver(solver_name, rtol, atol)
-    if solver_name == "levenberg-marquardt":
-        fn = _ResidualFn(problem)
-        n = sum(int(np.prod(v.target.shape[:2])) * problem.channels for v in data.views)
-        f_struct = jax.ShapeDtypeStruct((n,), jnp.float32)
-    else:
-        fn = _LossFn(problem)
-        f_struct = jax.ShapeDtypeStruct((), jnp.float32)
-    y = jnp.asarray(z0, jnp.float32)
-    state = _solver_init(solver, fn, y, data, f_struct)
-    dynamic, static = eqx.partition(state, eqx.is_array)
-    done, result = _solver_terminate(solver, fn, y, data, dynamic, static)
-    last_good, shrinks = np.asarray(y), _shrinks(dynamic)
-    if log.bar is not None:
-        log.bar.set_description(f"fit {label}")
-    for i in range(max_steps):
-        if bool(done) or result != optx.RESULTS.successful:
-            break
-        y, dynamic, loss, trial_ok = _solver_step(solver, fn, y, data, dynamic, static)
-        log.steps += 1
-        log.renders += _step_renders(solver_name, k, i, shrinks, _shrinks(dynamic))
-        shrinks = _shrinks(dynamic)
-        loss = float(loss)
-        if not math.isfinite(loss) or not bool(trial_ok):
-            what = f"the loss became {loss}" if not math.isfinite(loss) else (
-                "the solver's next point became non-finite (a NaN or infinite derivative?)"
-            )  # fmt: skip
-            status = f"stopped at step {log.steps} ({label}): non-finite value: {what}"
-            return _Solved(last_good, False, status, False)
-        last_good = np.asarray(y)
-        log.history.append(loss)
-        if log.bar is not None:
-            log.bar.update(1)
-            log.bar.set_postfix(loss=f"{loss:.3e}")
-        done, result = _solver_terminate(solver, fn, y, data, dynamic, static)
-    ok = bool(done) and result == optx.RESULTS.successful
-    if ok:
-        status = f"converged ({label}, {solver_name}: rtol={rtol:g}, atol={atol:g} reached)"
-    elif result != optx.RESULTS.successful:
-        status = f"stopped ({label}): optimistix: {optx.RESULTS[result]}"
-    else:
-        status = (f"stopped after max_steps={max_steps} steps ({label}) before the "
-                  f"tolerances rtol={rtol:g}, atol={atol:g} were reached")  # fmt: skip
-    finite = bool(np.all(np.isfinite(last_good)))
-    return _Solved(last_good, ok and finite, status, finite)
-
-
-def _shrinks(dynamic) -> int:
-    stats = getattr(dynamic, "stats", None)
-    n = getattr(stats, "n_shrink", None)
-    return int(n) if n is not None else 0
-
-
-def _step_renders(solver_name: str, k: int, i: int, before: int, after: int) -> int:
+def _step_renders(solver_name: str, k: int, first: bool, new_shrinks: int) -> int:
     if solver_name == "levenberg-marquardt":
         return 1 + k
     if solver_name == "bfgs":
         return 2
-    if i == 0:  # the first Nelder-Mead step evaluates the k + 1 starting vertices
+    if first:  # the first Nelder-Mead step evaluates the k + 1 starting vertices
         return k + 1
-    return 2 + (k + 1) * max(after - before, 0)
+    return 2 + (k + 1) * new_shrinks
+
+
+def _shrinks(dynamic) -> int:
+    n = getattr(getattr(dynamic, "stats", None), "n_shrink", None)
+    return int(n) if n is not None else 0
 
 
 # --------------------------------------------------------------------------------------
@@ -370,12 +311,13 @@ def _load_target(t, what: str) -> np.ndarray:
     if bad:
         raise ValueError(
             f"{what} contains {bad} NaN or infinite value(s); targets must be finite "
-            "(use `mask` to leave pixels out)"
+            "(give `mask` weights of 0 to leave pixels out, and finite values there)"
         )
     return arr
 
 
-def _views_input(camera, target, cameras, targets, times, kwargs) -> tuple[list, list, list]:
+def _views_input(camera, target, cameras, targets, times, kwargs):
+    """(cameras, targets, times): lists of one entry per view, validated."""
     if targets is not None:
         if target is not None:
             raise ValueError("give either `target` or `targets`, not both")
@@ -383,7 +325,7 @@ def _views_input(camera, target, cameras, targets, times, kwargs) -> tuple[list,
         if not targets:
             raise ValueError("`targets` is empty")
     elif target is None:
-        raise ValueError("`target` is missing: give the image to fit (array or path)")
+        raise ValueError("`target` is missing: give the image to fit (an array or a path)")
     else:
         targets = [target]
     n = len(targets)
@@ -395,6 +337,9 @@ def _views_input(camera, target, cameras, targets, times, kwargs) -> tuple[list,
             raise ValueError(f"`cameras` has {len(cameras)} entries but there are {n} target(s)")
     else:
         cameras = [js.Camera.look_at() if camera is None else camera] * n
+    for c in cameras:
+        if not isinstance(c, js.Camera):
+            raise TypeError(f"cameras must be jaxshade.Camera objects, got {type(c).__name__}")
     if times is not None:
         times = [float(t) for t in times]
         if "time" in kwargs:
@@ -403,11 +348,8 @@ def _views_input(camera, target, cameras, targets, times, kwargs) -> tuple[list,
             raise ValueError(f"`times` has {len(times)} entries but there are {n} target(s)")
     else:
         times = [float(kwargs.get("time", 0.0))] * n
-    for c in cameras:
-        if not isinstance(c, js.Camera):
-            raise TypeError(f"cameras must be jaxshade.Camera objects, got {type(c).__name__}")
-    return cameras, [_load_target(t, f"target {i}" if n > 1 else "target")
-                     for i, t in enumerate(targets)], times  # fmt: skip
+    names = [f"target {i}" if n > 1 else "target" for i in range(n)]
+    return cameras, [_load_target(t, w) for t, w in zip(targets, names, strict=True)], times
 
 
 def _check_size(size, targets: list[np.ndarray]) -> tuple[int, int]:
@@ -423,8 +365,8 @@ def _check_size(size, targets: list[np.ndarray]) -> tuple[int, int]:
     sw, sh = (int(s) for s in size)
     if (sw, sh) != (w, h):
         raise ValueError(
-            f"the target is {w}x{h} (W x H) but the render size is {sw}x{sh}; "
-            "pass size=None to use the target's size, or resize the target"
+            f"the target is {w}x{h} (W x H) but the render size is {sw}x{sh}; pass "
+            "size=None to use the target's size, or resize the target"
         )
     return sw, sh
 
@@ -444,36 +386,41 @@ def _check_mask(mask, h: int, w: int) -> np.ndarray:
     return m
 
 
-def _check_kwargs(kwargs: Mapping[str, Any]) -> None:
+def _check_options(solver, integer_search, supersample, pyramid, max_steps, kwargs) -> None:
+    if solver not in SOLVERS:
+        raise ValueError(f"unknown solver {solver!r}; valid solvers: {', '.join(SOLVERS)}")
+    if integer_search not in ("auto", "fixed"):
+        raise ValueError(f"`integer_search` must be 'auto' or 'fixed', got {integer_search!r}")
+    for name, v, least in (("supersample", supersample, 1), ("pyramid", pyramid, 1),
+                           ("max_steps", max_steps, 0)):  # fmt: skip
+        if not isinstance(v, int | np.integer) or v < least:
+            raise ValueError(f"`{name}` must be an integer >= {least}, got {v!r}")
     bad = sorted(set(kwargs) - set(_RENDER_KWARGS))
     if bad:
         raise TypeError(
-            f"fit() got unexpected keyword argument(s) {bad}; render keywords that pass "
-            f"through: {', '.join(_RENDER_KWARGS)}"
+            f"fit() got unexpected keyword argument(s) {bad}; the render keywords that "
+            f"pass through are: {', '.join(_RENDER_KWARGS)}"
         )
 
 
 def _starts(prog: Program, init: Mapping[str, Any] | None) -> dict[str, np.ndarray]:
     """{name: flat float64} of every parameter: `init` over the defaults (validated)."""
     infos = {p.name: p for p in prog.params}
-    given = {}
-    for name, raw in zip(check_names(list(init or {}), infos, "`init`"), (init or {}).values(),
-                         strict=True):  # fmt: skip
-        given[name] = raw
-    js_params = js._render.check_params(prog, given)  # shape checks and messages
+    init = dict(init or {})
+    given = dict(zip(check_names(list(init), infos, "`init`"), init.values(), strict=True))
+    checked = js._render.check_params(prog, given)  # shapes, with the core's messages
     out = {}
     for name, info in infos.items():
-        if name in given:
-            arr = np.asarray(given[name], np.float64).reshape(-1)
-            if not np.all(np.isfinite(arr)):
-                raise ValueError(f"`init` of {name!r} must be finite, got {given[name]!r}")
-        else:
-            arr = np.asarray(js_params[name], np.float64).reshape(-1)
+        arr = np.asarray(given[name] if name in given else checked[name], np.float64)
+        arr = arr.reshape(-1)
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"`init` of {name!r} must be finite, got {given[name]!r}")
         out[name] = np.round(arr) if info.integer else arr
     return out
 
 
-def _value(arr: np.ndarray, info) -> Any:
+def _value(arr, info) -> Any:
+    """A flat array as the user sees the parameter: int, float or tuple of floats."""
     flat = np.asarray(arr, np.float64).reshape(-1)
     if info.integer:
         return int(round(float(flat[0])))
@@ -481,7 +428,7 @@ def _value(arr: np.ndarray, info) -> Any:
 
 
 # --------------------------------------------------------------------------------------
-# Pyramid levels
+# Pyramid levels and views
 
 
 def _box_matrix(n_out: int, n_in: int) -> np.ndarray:
@@ -494,69 +441,189 @@ def _box_matrix(n_out: int, n_in: int) -> np.ndarray:
     return overlap / overlap.sum(axis=1, keepdims=True)
 
 
-def downsample(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Box-filter `img` (H, W, ...) to `size` (W', H') (exact block means when divisible)."""
+def downsample(img, size: tuple[int, int]) -> np.ndarray:
+    """Box-filter `img` (H, W, ...) to `size` (W', H'): exact block means when H and W
+    are multiples of H' and W', area-weighted otherwise. Returns float32 NumPy."""
+    img = np.asarray(img, np.float64)
     ry, rx = _box_matrix(size[1], img.shape[0]), _box_matrix(size[0], img.shape[1])
     return np.einsum("ih,hw...,jw->ij...", ry, img, rx).astype(np.float32)
 
 
 def _level_sizes(size: tuple[int, int], pyramid: int) -> list[tuple[int, int]]:
+    """Coarse to fine: size / 2^(pyramid - 1), ..., size / 2, size."""
     w, h = size
-    out = []
-    for j in reversed(range(pyramid)):
-        f = 2**j
-        out.append((max(1, w // f), max(1, h // f)))
-    return out
+    return [(max(1, w // 2**j), max(1, h // 2**j)) for j in reversed(range(pyramid))]
 
 
 def _views(cameras, targets, times, mask, size, channels) -> tuple[_View, ...]:
-    masks = [downsample(mask[..., None], size)[..., 0] for _ in targets]
-    total = sum(float(m.sum()) for m in masks) * channels
-    out = []
-    for cam, t, tm, m in zip(cameras, targets, times, masks, strict=True):
-        tgt = downsample(t[..., :channels], size)
-        sw = np.sqrt(m / total)[..., None].astype(np.float32)
-        out.append(_View(cam, jnp.asarray(tm, jnp.float32), jnp.asarray(tgt), jnp.asarray(sw)))
-    return tuple(out)
+    m = downsample(mask[..., None], size)[..., 0]
+    total = float(m.sum()) * channels * len(targets)
+    sw = jnp.asarray(np.sqrt(m / total)[..., None], jnp.float32)
+    return tuple(
+        _View(c, jnp.asarray(t, jnp.float32), jnp.asarray(downsample(tg[..., :channels], size)), sw)
+        for c, tg, t in zip(cameras, targets, times, strict=True)
+    )
 
 
 # --------------------------------------------------------------------------------------
-# Integer search
+# The fitting session: phases, solves, scans
+
+
+@dataclass
+class _Solved:
+    z: np.ndarray
+    ok: bool  # optimistix success and finite
+    status: str
+    nonfinite: bool = False
+
+
+class _Session:
+    """One call of `fit`: builds problems per level, runs solves and scans, logs."""
+
+    def __init__(self, prog, packing, base, views_of, full, solver, rtol, atol, max_steps,
+                 channels, culling, antialias, supersample, bar):  # fmt: skip
+        self.prog, self.packing, self.base, self.views_of = prog, packing, base, views_of
+        self.full, self.solver, self.rtol, self.atol = full, solver, rtol, atol
+        self.max_steps, self.bar = max_steps, bar
+        self.statics = (channels, culling, antialias, supersample)
+        self.history: list[float] = []
+        self.steps = 0
+        self.renders = 0
+        self._views: dict[tuple[int, int], tuple[_View, ...]] = {}
+
+    def problem(self, size) -> _Problem:
+        return _Problem(self.prog, self.packing, tuple(size), *self.statics)
+
+    def data(self, size, tf: Transform) -> _Data:
+        if size not in self._views:
+            self._views[size] = self.views_of(size)
+        return _Data(tf=tf, views=self._views[size], **self.base)
+
+    def jacobian(self, z, tf) -> tuple[float, np.ndarray]:
+        loss, jac = _jacobian(self.problem(self.full), jnp.asarray(z), self.data(self.full, tf))
+        self.renders += 1 + self.packing.size
+        return float(loss), np.asarray(jac)
+
+    def scan(self, z, tf, name: str, values: np.ndarray) -> np.ndarray:
+        """Loss at full size for each integer value of `name`, z otherwise as is."""
+        sl = self.packing.slices()[name]
+        problem, data = self.problem(self.full), self.data(self.full, tf)
+        out = []
+        for i in range(0, len(values), _SCAN_CHUNK):
+            chunk = values[i : i + _SCAN_CHUNK]
+            padded = np.concatenate([chunk, np.full(_SCAN_CHUNK - len(chunk), chunk[-1])])
+            losses = _scan_losses(problem, jnp.asarray(z), data, sl.start, sl.stop - sl.start,
+                                  jnp.asarray(padded, jnp.float32))  # fmt: skip
+            out.append(np.asarray(losses)[: len(chunk)])
+            self.renders += len(chunk)
+        return np.concatenate(out)
+
+    def solve(self, z, tf, sizes, label: str) -> _Solved:
+        """The continuous solve through the pyramid `sizes`, each level from the last."""
+        solved = _Solved(np.asarray(z), True, "")
+        for j, size in enumerate(sizes):
+            tag = f"{label}level {j + 1}/{len(sizes)}, {size[0]}x{size[1]}"
+            solved = self._solve_level(solved.z, tf, size, tag)
+            if solved.nonfinite:
+                break
+        return solved
+
+    def _solve_level(self, z0, tf, size, label: str) -> _Solved:
+        problem, data, k = self.problem(size), self.data(size, tf), self.packing.size
+        solver = _make_solver(self.solver, self.rtol, self.atol)
+        if self.solver == "levenberg-marquardt":
+            fn = _ResidualFn(problem)
+            n = sum(int(np.prod(v.target.shape)) for v in data.views)
+            f_struct = jax.ShapeDtypeStruct((n,), jnp.float32)
+        else:
+            fn = _LossFn(problem)
+            f_struct = jax.ShapeDtypeStruct((), jnp.float32)
+        y = jnp.asarray(z0, jnp.float32)
+        dynamic, static = eqx.partition(_solver_init(solver, fn, y, data, f_struct), eqx.is_array)
+        done, result = _solver_terminate(solver, fn, y, data, dynamic, static)
+        last_good, shrinks = np.asarray(y), _shrinks(dynamic)
+        self.bar.set_description(f"fit ({label})")
+        for i in range(self.max_steps):
+            if bool(done) or result != optx.RESULTS.successful:
+                break
+            y, dynamic, loss, trial_ok = _solver_step(solver, fn, y, data, dynamic, static)
+            self.steps += 1
+            self.renders += _step_renders(self.solver, k, i == 0, _shrinks(dynamic) - shrinks)
+            shrinks, loss = _shrinks(dynamic), float(loss)
+            if not math.isfinite(loss) or not bool(trial_ok):
+                what = (f"the loss became {loss}" if not math.isfinite(loss) else "the "
+                        "solver's next point is not finite (a NaN or infinite derivative?)")  # fmt: skip
+                status = f"stopped at step {self.steps} ({label}): non-finite value: {what}"
+                return _Solved(last_good, False, status, nonfinite=True)
+            last_good = np.asarray(y)
+            self.history.append(loss)
+            self.bar.update(1)
+            self.bar.set_postfix(loss=f"{loss:.3e}")
+            done, result = _solver_terminate(solver, fn, y, data, dynamic, static)
+        ok = bool(done) and result == optx.RESULTS.successful
+        if ok:
+            status = f"converged ({label}; {self.solver}, rtol={self.rtol:g}, atol={self.atol:g})"
+        elif result != optx.RESULTS.successful:
+            status = f"stopped ({label}): optimistix: {optx.RESULTS[result]}"
+            nonfinite = result == optx.RESULTS.nonfinite
+            return _Solved(last_good, False, status, nonfinite=bool(nonfinite))
+        else:
+            status = (f"stopped after max_steps={self.max_steps} steps ({label}) before "
+                      f"reaching rtol={self.rtol:g}, atol={self.atol:g}")  # fmt: skip
+        return _Solved(last_good, ok, status)
 
 
 def _candidates(lo: float, hi: float) -> np.ndarray:
     return np.arange(math.ceil(lo), math.floor(hi) + 1, dtype=np.float64)
 
 
-def _scan(problem, z, data, name, values, log: _Log) -> tuple[float, float]:
-    """(best value, its loss) over `values`, vmapped in padded chunks of _SCAN_CHUNK."""
-    losses = []
-    for i in range(0, len(values), _SCAN_CHUNK):
-        chunk = values[i : i + _SCAN_CHUNK]
-        padded = np.concatenate([chunk, np.full(_SCAN_CHUNK - len(chunk), chunk[-1])])
-        out = _scan_losses(problem, jnp.asarray(z), data, name, jnp.asarray(padded, jnp.float32))
-        losses.append(np.asarray(out)[: len(chunk)])
-        log.renders += len(chunk)
-    all_losses = np.concatenate(losses)
-    finite = np.where(np.isfinite(all_losses), all_losses, np.inf)
-    best = int(np.argmin(finite))
-    return float(values[best]), float(finite[best])
-
-
-def _search_integer(problem, z, data, name, lo, hi, log: _Log) -> tuple[float, float]:
-    """All candidates in [lo, hi]; coarse to fine when there are more than 64."""
+def _search_integer(sess: _Session, z, tf, name, lo, hi) -> float:
+    """The best integer value of `name` in [lo, hi] at z: every candidate (one vmap per
+    16), or coarse to fine (64 spread candidates, then the neighbourhood) for more."""
     cand = _candidates(lo, hi)
-    if len(cand) <= _MAX_CANDIDATES:
-        return _scan(problem, z, data, name, cand, log)
-    stride = math.ceil(len(cand) / _MAX_CANDIDATES)
-    best, _ = _scan(problem, z, data, name, cand[::stride], log)
-    fine = cand[(cand >= best - stride) & (cand <= best + stride)]
-    return _scan(problem, z, data, name, fine, log)
+    if len(cand) > _MAX_CANDIDATES:
+        stride = math.ceil(len(cand) / _MAX_CANDIDATES)
+        coarse = cand[::stride]
+        best = coarse[int(np.argmin(_finite(sess.scan(z, tf, name, coarse))))]
+        cand = cand[(cand >= best - stride) & (cand <= best + stride)]
+    return float(cand[int(np.argmin(_finite(sess.scan(z, tf, name, cand))))])
 
 
-def _with_fixed(data: _Data, name: str, value: float) -> _Data:
-    fixed = {**data.fixed, name: jnp.asarray([value], jnp.float32)}
-    return eqx.tree_at(lambda d: d.fixed, data, fixed)
+def _finite(x: np.ndarray) -> np.ndarray:
+    return np.where(np.isfinite(x), x, np.inf)
+
+
+def _integer_phase(sess: _Session, z, tf, ints, bnds, sizes):
+    """Relaxed solve, scans, final solve (see `fit`). Returns (z, tf, solved)."""
+    relaxed = sess.solve(z, tf, sizes, "relaxed integers, ")
+    if relaxed.nonfinite:
+        return relaxed.z, tf, relaxed
+    z = relaxed.z
+    tf = _freeze_integers(sess, z, tf, ints, bnds)
+    solved = sess.solve(z, tf, [sess.full], "integers fixed, ")
+    if solved.nonfinite:
+        return solved.z, tf, solved
+    tf2 = _freeze_integers(sess, solved.z, tf, ints, bnds)
+    if not np.array_equal(np.asarray(tf2.value), np.asarray(tf.value)):
+        solved = sess.solve(solved.z, tf2, [sess.full], "after an integer rescan, ")
+        tf = tf2
+    return solved.z, tf, solved
+
+
+def _freeze_integers(sess: _Session, z, tf, ints, bnds) -> Transform:
+    """Scan each integer in turn at z (others frozen at their current rounding)."""
+    slices = sess.packing.slices()
+    current = sess.packing.from_z(jnp.asarray(z), tf)
+    for n in ints:  # start from the rounded relaxed values
+        tf = tf.freeze(slices[n], float(np.clip(np.round(np.asarray(current[n])[0]), *bnds[n])))
+    for n in ints:
+        tf = tf.freeze(slices[n], _search_integer(sess, z, tf, n, *bnds[n]))
+    return tf
+
+
+def _insensitive(packing: Packing, jac: np.ndarray) -> list[str]:
+    """Names whose Jacobian columns are exactly zero at every pixel."""
+    return [n for n, sl in packing.slices().items() if not np.any(jac[:, sl] != 0)]
 
 
 # --------------------------------------------------------------------------------------
@@ -584,6 +651,7 @@ def fit(
     rtol: float = 1e-6,
     atol: float = 1e-8,
     integer_search: str = "auto",
+    supersample: int = 1,
     progress: bool = True,
     report: str | os.PathLike | None = None,
     **render_kwargs,
@@ -599,248 +667,166 @@ def fit(
     - `params`: the names to fit (a list, or one string of comma-separated names);
       default every parameter of the shader.
     - `init`: {name: value} start values; names not given start at the shader's
-      defaults. Values of parameters not fitted stay fixed at their `init`.
+      defaults. Parameters not fitted stay fixed at their `init` (or default).
     - `size`: (W, H); default the target's. A different size is an error.
     - `background`: RGBA behind the mesh, as for `render`.
-    - `solver`: one of `SOLVERS` (module docstring).
-    - `bounds`: {name: (lo, hi)} (None for an open side), over the shader's declared
-      bounds. Bounds are enforced by a smooth change of variables (`fit._params`), so the
-      solvers are unconstrained. An integer parameter without bounds is searched in
-      [1, 32].
+    - `solver`: one of `SOLVERS` (see the module docstring).
+    - `bounds`: {name: (lo, hi)} (None for an open side), replacing the shader's declared
+      bounds. They hold by a smooth change of variables (`jaxshade.fit._params`), so the
+      solvers stay unconstrained. An integer parameter without bounds is searched in
+      `DEFAULT_INTEGER_BOUNDS` = [1, 32].
     - `mask`: (H, W) float weights >= 0 on the pixel residuals (0 leaves a pixel out).
     - `pyramid`: number of coarse-to-fine levels: level j renders at size / 2^j and
       compares with the box-downsampled targets (and mask); each level's result starts
       the next, ending at full size.
     - `cameras`, `targets`, `times`: several views fitted at once (their residuals are
-      stacked): `targets` one image per view, with `cameras` (one per view; default
-      `camera` for all) and/or `times` (one per view; default the `time` keyword).
-    - `max_steps`: steps per continuous solve (per pyramid level and search phase).
+      stacked): `targets` has one image per view, `cameras` one camera per view (default
+      `camera` for all) and `times` one time per view (default the `time` keyword).
+    - `max_steps`: the most steps of each continuous solve (per pyramid level and phase).
     - `rtol`, `atol`: the solver's termination tolerances.
-    - `integer_search`: "auto" (integer parameters are searched discretely, see below)
-      or "fixed" (they keep their `init`).
+    - `integer_search`: "auto" (integer parameters are searched, see below) or "fixed"
+      (they keep their `init`, rounded).
+    - `supersample`: s >= 1 renders each image at s x s samples per pixel and box-filters
+      it down. Step-like ops (an outline mask, cel bands) are exact per sample while their
+      derivative is that of the pixel-area average (`jaxshade._lower`), so at s = 1 the
+      loss is a staircase where such an edge moves less than a pixel and a Gauss-Newton
+      step can stall on a stair; s = 2 already makes the loss follow the derivative.
+      Render the target the same way (a real photograph is area-sampled too).
     - `progress`: show a tqdm progress bar (on stderr).
-    - `report`: write `report_image` of the result to this PNG path.
-    - `render_kwargs`: `textures`, `time`, `transform`, `culling`, `antialias` pass
-      through to `render`.
+    - `report`: also write `report_image(...)` of the result to this PNG path.
+    - `render_kwargs`: `textures`, `time`, `transform`, `culling`, `antialias`, passed
+      to `render`.
 
     Integer parameters (`ParamInfo.integer`, e.g. cel shading's `levels`), with
-    integer_search="auto": (1) a short continuous solve (10 steps, every pyramid level)
-    with the integers at their start; (2) every integer candidate in the bounds is
-    scored by the loss at that solution, one `jax.vmap` per 16 candidates (coarse to
-    fine above 64 candidates; several integer parameters are scanned one after the
-    other); the best is kept; (3) the full continuous solve with the integers fixed;
-    (4) the scan is repeated once at the new solution and, if it finds a better
-    integer, step (3) runs again. Cost: about 2 x (number of candidates) renders plus
-    up to three solves.
+    integer_search="auto", in three phases: (1) a relaxed solve, where each integer is a
+    continuous value in its bounds, solved with the others (all pyramid levels: a
+    shader's integer is a float uniform, and the step-like ops it feeds have surrogate
+    derivatives); (2) a scan: each integer in turn is set to every candidate in its
+    bounds, the loss of each scored at the relaxed solution by one `jax.vmap` per 16
+    candidates (coarse to fine beyond 64 candidates), and the best is kept; (3) the
+    continuous solve at full size with the integers fixed, then one more scan there,
+    and if it moves an integer, one more solve. Cost: two scans (2 x the number of
+    candidates renders) and up to three solves. Integers are never left non-integral.
 
     **Returns:** a `FitResult`.
 
-    **Raises:** `ValueError` for an unknown parameter or solver name (listing the valid
-    ones), a target whose size differs from `size` (saying both), a target with NaN
-    values, a mask of the wrong shape, or start values outside their bounds.
+    **Raises:** `ValueError` for an unknown parameter or solver name (the message lists
+    the valid ones), a target whose size differs from `size` (it says both), a target
+    with NaN values, a mask of the wrong shape, or a start outside its bounds; `TypeError`
+    for an unknown keyword.
     """
     t_start = _time.perf_counter()
     prog = _program_of(shader)
     infos = {p.name: p for p in prog.params}
-    if solver not in SOLVERS:
-        raise ValueError(f"unknown solver {solver!r}; valid solvers: {', '.join(SOLVERS)}")
-    if integer_search not in ("auto", "fixed"):
-        raise ValueError(f"`integer_search` must be 'auto' or 'fixed', got {integer_search!r}")
-    if int(pyramid) < 1 or int(max_steps) < 0:
-        raise ValueError(f"`pyramid` must be >= 1 and `max_steps` >= 0, got {pyramid}, {max_steps}")
-    _check_kwargs(render_kwargs)
+    _check_options(solver, integer_search, supersample, pyramid, max_steps, render_kwargs)
     if isinstance(params, str):
         params = [p for p in params.split(",") if p.strip()]
     names = list(dict.fromkeys(check_names(list(params or infos), infos, "`params`")))
     if not names:
         raise ValueError(f"`params` is empty; valid parameters: {', '.join(sorted(infos))}")
-    user_bounds = dict(zip(check_names(list(bounds or {}), infos, "`bounds`"),
-                           (bounds or {}).values(), strict=True))  # fmt: skip
+    bounds = dict(bounds or {})
+    user_bounds = dict(zip(check_names(list(bounds), infos, "`bounds`"), bounds.values(),
+                           strict=True))  # fmt: skip
     starts = _starts(prog, init)
     bnds = {n: resolve_bounds(infos[n], user_bounds.get(n)) for n in names}
-    for n in names:
-        lo, hi = bnds[n]
-        x = starts[n]
-        if np.any(x < lo) or np.any(x > hi):
-            raise ValueError(
-                f"the start of {n!r} ({_fmt(_value(x, infos[n]))}) is outside its bounds "
-                f"[{lo:g}, {hi:g}]; give `init` inside them or change `bounds`"
-            )
+    _check_starts(names, starts, bnds, infos)
     cameras, targets, times = _views_input(camera, target, cameras, targets, times, render_kwargs)
     full = _check_size(size, targets)
     mask_arr = _check_mask(mask, full[1], full[0])
     channels = targets[0].shape[-1]
-    culling = render_kwargs.get("culling") or getattr(shader, "culling", "back")
     bg = jnp.asarray(background, jnp.float32)
-    if bg.shape == (3,):
-        bg = jnp.concatenate([bg, jnp.ones((1,))])
-    ints = [n for n in names if infos[n].integer and integer_search == "auto"]
-    conts = [n for n in names if not infos[n].integer]
-    packing, tf, z = pack({n: starts[n] for n in conts}, bnds)
-    fixed = {n: jnp.asarray(v, jnp.float32) for n, v in starts.items() if n not in conts}
+    bg = jnp.concatenate([bg, jnp.ones((1,))]) if bg.shape == (3,) else bg
+    xf = render_kwargs.get("transform")
     base = dict(
-        fixed=fixed, transform_z=tf, mesh=mesh,
-        textures={k: jnp.asarray(v, jnp.float32) for k, v in (render_kwargs.get("textures")
-                                                             or {}).items()},
+        fixed={n: jnp.asarray(v, jnp.float32) for n, v in starts.items() if n not in names},
+        mesh=_MeshData.of(mesh),
+        textures={k: jnp.asarray(v, jnp.float32)
+                  for k, v in (render_kwargs.get("textures") or {}).items()},
         background=bg,
-        transform=None if render_kwargs.get("transform") is None
-        else jnp.asarray(render_kwargs["transform"], jnp.float32),
+        transform=None if xf is None else jnp.asarray(xf, jnp.float32),
     )  # fmt: skip
+    packing, tf, z = pack({n: starts[n] for n in names}, bnds)
+    culling = render_kwargs.get("culling") or getattr(shader, "culling", "back")
 
-    def level(size_j, packing_j):
-        problem = _Problem(prog, packing_j, size_j, channels, culling,
-                           bool(render_kwargs.get("antialias", True)))  # fmt: skip
-        views = _views(cameras, targets, times, mask_arr, size_j, channels)
-        return problem, _Data(views=views, **base)
-
-    log = _Log(history=[])
     from tqdm.auto import tqdm
 
-    log.bar = tqdm(total=None, disable=not progress, unit="step", leave=False)
+    bar = tqdm(total=None, disable=not progress, unit="step", leave=False)
+    sess = _Session(
+        prog, packing, base, lambda s: _views(cameras, targets, times, mask_arr, s, channels),
+        full, solver, rtol, atol, max_steps, channels, culling,
+        bool(render_kwargs.get("antialias", True)), supersample, bar,
+    )  # fmt: skip
     try:
-        result = _run(prog, infos, names, ints, bnds, packing, z, level, full, int(pyramid),
-                      solver, rtol, atol, int(max_steps), log)  # fmt: skip
+        ints = [n for n in names if infos[n].integer]
+        z, tf, success, status, insensitive = _run(sess, z, tf, ints, bnds, integer_search,
+                                                   _level_sizes(full, pyramid))  # fmt: skip
+        loss, _ = sess.jacobian(z, tf)  # the end check: the loss at full size
     finally:
-        log.bar.close()
-    params_out, insensitive, loss, success, status, fixed_final = result
+        bar.close()
+    values = {n: np.asarray(v) for n, v in packing.from_z(jnp.asarray(z), tf).items()}
+    if not math.isfinite(loss):
+        success = False
+        if "non-finite" not in status:
+            status = f"{status}; the final loss is not finite ({loss})"
     res = FitResult(
-        params=params_out, loss=loss, steps=log.steps, success=success, history=log.history,
-        renders=log.renders, status=status, insensitive=insensitive,
-        start={n: _value(starts[n], infos[n]) for n in infos},
+        params={n: _value(values[n], infos[n]) for n in names}, loss=loss, steps=sess.steps,
+        success=bool(success), history=sess.history, renders=sess.renders, status=status,
+        insensitive=insensitive, start={n: _value(starts[n], infos[n]) for n in infos},
         seconds=_time.perf_counter() - t_start,
     )  # fmt: skip
-    del fixed_final
     if report is not None:
         from ._report import report_image
 
+        kw = {k: v for k, v in render_kwargs.items() if k != "time"}
         report_image(res, shader, mesh, cameras[0], targets[0], report, background=background,
-                     time=times[0], **{k: v for k, v in render_kwargs.items() if k != "time"})  # fmt: skip
+                     time=times[0], supersample=supersample, **kw)  # fmt: skip
     return res
 
 
-def _run(prog, infos, names, ints, bnds, packing, z, level, full, pyramid, solver, rtol,
-         atol, max_steps, log: _Log):  # fmt: skip
-    """The phases of a fit: start check, (integer scans and) continuous solves."""
-    problem, data = level(full, packing)
-    r0, jac = _jacobian(problem, jnp.asarray(z), data)
-    log.renders += 1 + packing.size
-    start_loss = float(jnp.sum(r0 * r0))
-    log.history.append(start_loss)
-    insensitive = _insensitive(packing, np.asarray(jac))
-    out_names = list(names)
+def _check_starts(names, starts, bnds, infos) -> None:
+    for n in names:
+        lo, hi = bnds[n]
+        if np.any(starts[n] < lo) or np.any(starts[n] > hi):
+            raise ValueError(
+                f"the start of {n!r} ({_fmt(_value(starts[n], infos[n]))}) is outside its "
+                f"bounds [{lo:g}, {hi:g}]; give an `init` inside them or change `bounds`"
+            )
+        if infos[n].integer and not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ValueError(
+                f"integer parameter {n!r} needs finite bounds to be searched, got "
+                f"[{lo:g}, {hi:g}]; pass bounds={{{n!r}: (lo, hi)}}"
+            )
 
-    def finish(z_final, data_final, packing_final, success, status):
-        p, d = level(full, packing_final)
-        del p
-        data_final = eqx.tree_at(lambda dd: dd.fixed, d, data_final.fixed)
-        loss = float(_loss(level(full, packing_final)[0], jnp.asarray(z_final), data_final))
-        log.renders += 1
-        values = {**{n: np.asarray(v) for n, v in data_final.fixed.items()},
-                  **{n: np.asarray(v) for n, v in
-                     packing_final.from_z(jnp.asarray(z_final), data_final.transform_z).items()}}  # fmt: skip
-        params_out = {n: _value(values[n], infos[n]) for n in out_names}
-        if not math.isfinite(loss):
-            success = False
-            status = f"{status}; the final loss is not finite ({loss})"
-        return params_out, insensitive, loss, bool(success), status, data_final.fixed
 
+def _run(sess: _Session, z, tf, ints, bnds, integer_search, sizes):
+    """The phases of a fit. Returns (z, tf, success, status, insensitive names)."""
+    slices = sess.packing.slices()
+    if integer_search == "fixed":
+        for n in ints:
+            tf = tf.freeze(slices[n], float(sess.packing.from_z(jnp.asarray(z), tf)[n][0]))
+    start_loss, jac = sess.jacobian(z, tf)
+    sess.history.append(start_loss)
+    frozen = np.asarray(tf.frozen)
+    insensitive = [n for n in _insensitive(sess.packing, jac) if not np.all(frozen[slices[n]])]
+    for n in insensitive:
+        tf = tf.freeze(slices[n], sess.packing.from_z(jnp.asarray(z), tf)[n])
+    notes = ([f"insensitive at the start (derivative exactly zero, kept at their start): "
+              f"{', '.join(insensitive)}"] if insensitive else [])  # fmt: skip
     if not math.isfinite(start_loss):
-        return finish(z, data, packing, False,
-                      f"stopped at the start: non-finite loss ({start_loss}) at the start "
-                      "values; check `init` and `bounds`")  # fmt: skip
-    if insensitive:
-        keep_z = np.concatenate([np.asarray(z)[sl] for n, sl in packing.slices().items()
-                                 if n not in insensitive] or [np.zeros(0, np.float32)])  # fmt: skip
-        tf_keep = _sub_transform(packing, data.transform_z, insensitive)
-        fixed = dict(data.fixed)
-        for n, v in packing.from_z(jnp.asarray(z), data.transform_z).items():
-            if n in insensitive:
-                fixed[n] = v
-        packing = packing.without(insensitive)
-        z = keep_z
-        base_fixed, base_tf = fixed, tf_keep
+        status = (f"stopped at the start: non-finite loss ({start_loss}) at the start "
+                  "values; check `init`, `bounds` and the target")  # fmt: skip
+        return z, tf, False, status, insensitive
+    searching = [n for n in ints if n not in insensitive and integer_search == "auto"]
+    free = [n for n in sess.packing.names if n not in insensitive and n not in ints]
+    if not free and not searching:
+        status = "nothing was fitted: every fitted parameter is insensitive or fixed"
+        return z, tf, False, "; ".join([status] + notes), insensitive
+    if not free:  # integers only: the scan is the whole search
+        tf = _freeze_integers(sess, z, tf, searching, bnds)
+        return z, tf, True, "; ".join(["integer search over every candidate"] + notes), insensitive
+    if searching:
+        z, tf, solved = _integer_phase(sess, z, tf, searching, bnds, sizes)
     else:
-        base_fixed, base_tf = dict(data.fixed), data.transform_z
-
-    def level_data(size_j):
-        p, d = level(size_j, packing)
-        d = eqx.tree_at(lambda dd: (dd.fixed, dd.transform_z), d, (base_fixed, base_tf))
-        return p, d
-
-    notes = []
-    if insensitive:
-        notes.append(f"insensitive (derivative exactly zero at the start, kept fixed): "
-                     f"{', '.join(insensitive)}")  # fmt: skip
-    if packing.size == 0 and not ints:
-        status = "nothing to fit: every fitted parameter is insensitive at the start"
-        return finish(z, level_data(full)[1], packing, False, "; ".join([status] + notes[:0]))
-
-    def continuous(z_in, steps, levels_sizes, label):
-        solved = None
-        for j, size_j in enumerate(levels_sizes):
-            p, d = level_data(size_j)
-            d = eqx.tree_at(lambda dd: dd.fixed, d, current_fixed)
-            tag = f"{label}level {j + 1}/{len(levels_sizes)} {size_j[0]}x{size_j[1]}"
-            solved = _solve(p, d, z_in, solver, rtol, atol, steps, log, tag)
-            z_in = solved.z
-            if not solved.finite or "non-finite" in solved.status:
-                return solved
-        return solved
-
-    current_fixed = dict(base_fixed)
-    sizes = _level_sizes(full, pyramid)
-    solved = None
-    if packing.size and ints:
-        solved = continuous(z, min(_SHORT_SOLVE, max_steps), sizes, "warm-up, ")
+        solved = sess.solve(z, tf, sizes, "")
         z = solved.z
-    if ints:
-        changed = _scan_all(ints, bnds, level_data, full, z, current_fixed, log)
-        del changed
-    if packing.size:
-        solved = continuous(z, max_steps, sizes if not ints else [full], "")
-        z = solved.z
-        if ints and solved.finite:
-            if _scan_all(ints, bnds, level_data, full, z, current_fixed, log):
-                solved = continuous(z, max_steps, [full], "after the integer rescan, ")
-                z = solved.z
-        success, status = solved.success, solved.status
-    else:
-        success, status = True, "integer search only: the best candidate was kept"
-    p, d = level_data(full)
-    d = eqx.tree_at(lambda dd: dd.fixed, d, current_fixed)
-    return finish(z, d, packing, success, "; ".join([status] + notes))
-
-
-def _scan_all(ints, bnds, level_data, full, z, current_fixed: dict, log: _Log) -> bool:
-    """Scan each integer parameter in turn (updating `current_fixed`); True if any moved."""
-    changed = False
-    for n in ints:
-        p, d = level_data(full)
-        d = eqx.tree_at(lambda dd: dd.fixed, d, dict(current_fixed))
-        best, _ = _search_integer(p, z, d, n, *bnds[n], log)
-        old = float(np.asarray(current_fixed[n]).reshape(-1)[0])
-        if best != old:
-            changed = True
-            current_fixed[n] = jnp.asarray([best], jnp.float32)
-    return changed
-
-
-def _insensitive(packing: Packing, jac: np.ndarray) -> list[str]:
-    """Names whose Jacobian columns are exactly zero (or not finite: no usable slope)."""
-    out = []
-    for name, sl in packing.slices().items():
-        cols = jac[:, sl]
-        if not np.any(cols != 0):
-            out.append(name)
-    return out
-
-
-def _sub_transform(packing: Packing, tf: Transform, drop: Sequence[str]) -> Transform:
-    idx = np.concatenate(
-        [np.arange(sl.start, sl.stop) for n, sl in packing.slices().items() if n not in drop]
-        or [np.zeros(0, np.int64)]
-    ).astype(np.int64)
-    return Transform(tf.lo[idx], tf.hi[idx], tf.scale[idx])
-
-
-_ = canonical
+    return z, tf, solved.ok, "; ".join([solved.status] + notes), insensitive

@@ -108,15 +108,10 @@ class Packing:
             i += n
         return out
 
-    def without(self, drop: Sequence[str]) -> Packing:
-        """The packing of the same parameters less those named in `drop`."""
-        sl = self.slices()
-        keep = [n for n in self.names if n not in drop]
-        kinds = sum((self.kinds[sl[n]] for n in keep), ())
-        return Packing(tuple(keep), tuple(self.sizes[self.names.index(n)] for n in keep), kinds)
-
     def from_z(self, z: jax.Array, tf: Transform) -> dict[str, jax.Array]:
-        """{name: (size,) float32} parameter values of z (k,) (traceable, differentiable)."""
+        """{name: (size,) float32} parameter values of z (k,) (traceable, differentiable).
+
+        Frozen components (`tf.frozen` 1) take `tf.value` and have a zero derivative."""
         if not self.names:
             return {}
         kinds = np.asarray(self.kinds)
@@ -130,18 +125,36 @@ class Packing:
             ],
             s * z,
         )
+        x = jnp.where(tf.frozen > 0, tf.value, x)
         return {name: x[sl] for name, sl in self.slices().items()}
+
+    def to_z(self, values: Mapping[str, np.ndarray], tf: Transform) -> np.ndarray:
+        """(k,) float32 z of {name: flat values} (the inverse of `from_z`)."""
+        x = np.concatenate([np.asarray(values[n], np.float64).reshape(-1) for n in self.names]
+                           or [np.zeros(0)])  # fmt: skip
+        arrays = (np.asarray(a, np.float64) for a in (tf.lo, tf.hi, tf.scale))
+        return _to_z(np.asarray(self.kinds, np.int64), *arrays, x)
 
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class Transform:
-    """The numbers of the z <-> x maps: lo, hi, scale, each (k,) float32 (0 where a
-    bound is absent). A pytree of arrays: it travels as data into the compiled solve."""
+    """The numbers of the z <-> x maps, each (k,) float32: lo, hi (0 where a bound is
+    absent), scale; `frozen` (1 for a component held at `value`, 0 for a free one). A
+    pytree of arrays: it travels as data into the compiled solve, so freezing a component
+    (an integer being searched, an insensitive parameter) never recompiles."""
 
     lo: jax.Array
     hi: jax.Array
     scale: jax.Array
+    frozen: jax.Array
+    value: jax.Array
+
+    def freeze(self, sl: slice, value) -> Transform:
+        """This transform with components `sl` held at `value` (broadcast)."""
+        frozen = self.frozen.at[sl].set(1.0)
+        val = self.value.at[sl].set(jnp.asarray(value, jnp.float32))
+        return Transform(self.lo, self.hi, self.scale, frozen, val)
 
 
 def _kind(lo: float, hi: float) -> int:
@@ -189,7 +202,8 @@ def pack(
     arrays = [np.asarray(a, np.float64) for a in (lo, hi, scale)]
     x = np.concatenate(xs) if xs else np.zeros(0)
     z0 = _to_z(np.asarray(kinds, np.int64), *arrays, x)
-    tf = Transform(*(jnp.asarray(a, jnp.float32) for a in arrays))
+    zeros = jnp.zeros(x.shape, jnp.float32)
+    tf = Transform(*(jnp.asarray(a, jnp.float32) for a in arrays), zeros, zeros)
     return packing, tf, z0
 
 

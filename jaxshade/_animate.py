@@ -44,9 +44,14 @@ def animate(
     times = start + np.arange(int(frames)) / float(fps)
     padded = np.concatenate([times, np.full((-len(times)) % batch, times[-1])])
 
+    def frame(t):
+        if hasattr(shader, "render_scene"):  # a multi-pass effect draws its own scene
+            return shader.render_scene(size, params=params, mesh=mesh, time=t)
+        return render(shader, mesh, camera, size, params, time=t, **kw)
+
     @jax.jit
     def run(ts):
-        return jax.vmap(lambda t: render(shader, mesh, camera, size, params, time=t, **kw))(ts)
+        return jax.vmap(frame)(ts)
 
     out = []
     chunks = range(0, len(padded), batch)

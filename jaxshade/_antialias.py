@@ -1,86 +1,133 @@
 """Analytic edge antialiasing: visibility gradients at silhouette and occlusion edges.
 
 In the spirit of nvdiffrast's `antialias` (Laine et al. 2020): for every pair of
-horizontally or vertically adjacent pixels showing different triangles, the edge of the
-nearer ("front") triangle that separates them is located analytically, at a fraction t
-of the way from the front pixel centre to the other. The two colours are then blended as
-a box filter across that edge would: if t > 1/2 the front colour covers part of the other
-pixel, if t < 1/2 the other colour covers part of the front pixel. t is a differentiable
-function of the clip-space vertex positions, so the image gets gradients with respect to
-everything that moves geometry, in forward and in reverse mode.
+horizontally or vertically adjacent pixels showing different triangles, the silhouette
+edge of the nearer ("front") triangle that separates them is located analytically, at a
+fraction t of the way from the front pixel centre to the other. The two colours are then
+blended as a box filter across that edge would: if t > 1/2 the front colour covers part
+of the other pixel, if t < 1/2 the other colour covers part of the front pixel. t is a
+differentiable function of the clip-space vertex positions, so the image gets gradients
+with respect to everything that moves geometry, in forward and in reverse mode.
 
-Edges shared by the two triangles (the inside of one surface) are left alone; only
-silhouettes (against the background or a farther surface) are blended.
+Silhouette edges (as in nvdiffrast) are the mesh-boundary edges and the edges between a
+front-facing and a back-facing triangle; edges inside one smooth surface are left alone.
+The pairs that touch a silhouette triangle are few (they follow the outline), so they
+are compacted to a list of static capacity and only those are blended; when a frame has
+more candidates than the capacity, every pair is processed instead (a `lax.cond`, so
+nothing is ever dropped).
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._raster import Rast, pixel_ndc
 
 
-def edge_table(pos: jax.Array, tri: jax.Array) -> jax.Array:
-    """(T, 3, 3) homogeneous edge lines of each triangle, oriented positive inside.
+def edge_table(pos: jax.Array, tri: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Homogeneous edge lines of each triangle and its facing.
 
-    Row i is the line through the triangle's vertices i+1 and i+2 (the edge opposite
-    vertex i) in homogeneous NDC: e_i(p) = row_i · (x_ndc, y_ndc, 1). Differentiable in
-    `pos` (V, 4) clip space.
+    Returns `lines` (T, 9) float32: for i = 0, 1, 2, the line (a, b, c) through vertices
+    i+1 and i+2 (the edge opposite vertex i) in homogeneous NDC, e_i(p) = a x + b y + c,
+    oriented positive inside; and `front` (T,) bool, counter-clockwise in NDC.
+    Differentiable in `pos` (V, 4) clip space.
     """
-    h = pos[tri][..., jnp.array([0, 1, 3])]  # (T, 3, xyw)
-    c = jnp.cross(jnp.roll(h, -1, axis=1), jnp.roll(h, -2, axis=1))  # (T, 3, 3)
-    det = jnp.sum(h[:, 0] * c[:, 0], axis=-1)
-    return c * jnp.where(det >= 0, 1.0, -1.0)[:, None, None]
+    h = pos[tri]  # (T, 3, 4)
+    x, y, w = h[..., 0].T, h[..., 1].T, h[..., 3].T  # (3, T) each
+    rows = []
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        rows.append(jnp.stack([y[j] * w[k] - w[j] * y[k], w[j] * x[k] - x[j] * w[k],
+                               x[j] * y[k] - y[j] * x[k]]))  # fmt: skip
+    lines = jnp.stack(rows)  # (3 edges, 3 coefs, T)
+    det = x[0] * lines[0, 0] + y[0] * lines[0, 1] + w[0] * lines[0, 2]
+    lines = lines * jnp.where(det >= 0, 1.0, -1.0)
+    return lines.reshape(9, -1).T, det > 0
 
 
-def neighbours(tri: jax.Array) -> jax.Array:
+def neighbours(tri) -> np.ndarray | jax.Array:
     """(T, 3) int32: the triangle across the edge opposite each vertex, -1 if none.
 
-    Edges are matched by their two vertex indices (a sort of the 3T edges), so this is
-    the mesh topology; an edge used by more than two triangles pairs them up in order.
+    Edges are matched by their two vertex indices. NumPy for concrete input (meshes are
+    static: `render` computes this once per mesh), JAX (a sort) for traced input.
     """
+    xp = np if isinstance(tri, np.ndarray) else jnp
     n_tri = tri.shape[0]
-    a, b = jnp.roll(tri, -1, axis=1).reshape(-1), jnp.roll(tri, -2, axis=1).reshape(-1)
-    lo, hi = jnp.minimum(a, b), jnp.maximum(a, b)
-    slot = jnp.arange(3 * n_tri, dtype=jnp.int32)
-    lo_s, hi_s, slot_s = jax.lax.sort((lo, hi, slot), num_keys=2)
-    same_next = (lo_s[:-1] == lo_s[1:]) & (hi_s[:-1] == hi_s[1:])
+    a = xp.roll(tri, -1, axis=1).reshape(-1)
+    b = xp.roll(tri, -2, axis=1).reshape(-1)
+    lo, hi = xp.minimum(a, b), xp.maximum(a, b)
+    slot = xp.arange(3 * n_tri, dtype=np.int32)
+    if xp is np:
+        order = np.lexsort((hi, lo))
+        lo_s, hi_s, slot_s = lo[order], hi[order], slot[order]
+    else:
+        lo_s, hi_s, slot_s = jax.lax.sort((lo, hi, slot), num_keys=2)
+    same = (lo_s[:-1] == lo_s[1:]) & (hi_s[:-1] == hi_s[1:])
+    if xp is np:
+        partner = np.full(3 * n_tri, -1, np.int32)
+        partner[slot_s[:-1][same]] = slot_s[1:][same] // 3
+        partner[slot_s[1:][same]] = slot_s[:-1][same] // 3
+        return partner.reshape(n_tri, 3)
     partner = jnp.full((3 * n_tri,), -1, jnp.int32)
-    partner = partner.at[slot_s[:-1]].set(jnp.where(same_next, slot_s[1:] // 3, -1))
-    nxt = jnp.where(same_next, slot_s[:-1] // 3, -1)
-    partner = partner.at[slot_s[1:]].max(nxt)
+    partner = partner.at[slot_s[:-1]].max(jnp.where(same, slot_s[1:] // 3, -1))
+    partner = partner.at[slot_s[1:]].max(jnp.where(same, slot_s[:-1] // 3, -1))
     return partner.reshape(n_tri, 3)
 
 
-def _pair_blend(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, nbr):
-    """Colour changes (delta_a, delta_b) for pairs of neighbouring pixels a, b."""
+def _silhouette(nbr: jax.Array, front: jax.Array) -> jax.Array:
+    """(T, 3) bool: edge i of triangle t is a silhouette (boundary, or facing changes)."""
+    other = front[jnp.where(nbr >= 0, nbr, 0)]
+    return (nbr < 0) | (other != front[:, None])
+
+
+def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil):
+    """Colour changes (delta_a, delta_b) for N pairs of neighbouring pixels (a, b).
+
+    col (N, C); id, dep (N,); p (2, N) NDC pixel centres; `lines` (T, 9); `sil` (T, 3).
+    Written edge by edge on whole arrays (no small-axis reductions: see _lower).
+    """
     a_front = dep_a < dep_b
     front_id = jnp.where(a_front, id_a, id_b)
-    other_id = jnp.where(a_front, id_b, id_a)
     ok = (id_a != id_b) & (front_id >= 0)
     t_front = jnp.where(ok, front_id, 0)
-    c = lines[t_front]  # (..., 3 edges, 3)
-    pf = jnp.where(a_front[..., None], p_a, p_b)
-    po = jnp.where(a_front[..., None], p_b, p_a)
-    e_f = c[..., 0] * pf[..., None, 0] + c[..., 1] * pf[..., None, 1] + c[..., 2]
-    e_o = c[..., 0] * po[..., None, 0] + c[..., 1] * po[..., None, 1] + c[..., 2]
-    crosses = (e_o < 0) & (e_f >= 0)
-    t = jnp.where(crosses, e_f / jnp.where(crosses, e_f - e_o, 1.0), 2.0)
-    edge = jnp.argmin(t, axis=-1)
-    t = jnp.min(t, axis=-1)  # fraction of the way from the front pixel to the other
-    # Only silhouettes: skip an edge shared with the other pixel's triangle.
-    shared = jnp.take_along_axis(nbr[t_front], edge[..., None], axis=-1)[..., 0] == other_id
-    ok = ok & (t <= 1.0) & ~shared
-    t = jnp.where(ok, t, 0.5)
-    col_f = jnp.where(a_front[..., None], col_a, col_b)
-    col_o = jnp.where(a_front[..., None], col_b, col_a)
-    d_o = jnp.maximum(t - 0.5, 0.0)[..., None] * (col_f - col_o)  # front spills over
-    d_f = jnp.maximum(0.5 - t, 0.0)[..., None] * (col_o - col_f)  # other spills over
-    return jnp.where(a_front[..., None], d_f, d_o), jnp.where(a_front[..., None], d_o, d_f)
+    c = lines[t_front].T  # (9, N)
+    s = sil[t_front].T  # (3, N)
+    pf = jnp.where(a_front, p_a, p_b)
+    po = jnp.where(a_front, p_b, p_a)
+    best = jnp.full(id_a.shape, 2.0)
+    for i in range(3):
+        e_f = c[3 * i] * pf[0] + c[3 * i + 1] * pf[1] + c[3 * i + 2]
+        e_o = c[3 * i] * po[0] + c[3 * i + 1] * po[1] + c[3 * i + 2]
+        crosses = (e_o < 0) & (e_f >= 0) & s[i]
+        t = jnp.where(crosses, e_f / jnp.where(crosses, e_f - e_o, 1.0), 2.0)
+        best = jnp.minimum(best, t)  # the first silhouette edge crossed from the front
+    ok = ok & (best <= 1.0)
+    t = jnp.where(ok, best, 0.5)[:, None]
+    col_f = jnp.where(a_front[:, None], col_a, col_b)
+    col_o = jnp.where(a_front[:, None], col_b, col_a)
+    d_o = jnp.maximum(t - 0.5, 0.0) * (col_f - col_o)  # front colour spills over
+    d_f = jnp.maximum(0.5 - t, 0.0) * (col_o - col_f)  # other colour spills over
+    return jnp.where(a_front[:, None], d_f, d_o), jnp.where(a_front[:, None], d_o, d_f)
 
 
-def antialias(color: jax.Array, rast: Rast, pos: jax.Array, tri: jax.Array) -> jax.Array:
+def _pairs(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flat pixel indices (a, b) of every horizontal then vertical neighbour pair."""
+    idx = np.arange(h * w, dtype=np.int32).reshape(h, w)
+    a = np.concatenate([idx[:, :-1].reshape(-1), idx[:-1].reshape(-1)])
+    b = np.concatenate([idx[:, 1:].reshape(-1), idx[1:].reshape(-1)])
+    return a, b
+
+
+def antialias(
+    color: jax.Array,
+    rast: Rast,
+    pos: jax.Array,
+    tri: jax.Array,
+    nbr: jax.Array | None = None,
+    capacity: int | None = None,
+) -> jax.Array:
     """Blend colours across silhouette edges so the image is differentiable there.
 
     **Arguments:**
@@ -89,26 +136,48 @@ def antialias(color: jax.Array, rast: Rast, pos: jax.Array, tri: jax.Array) -> j
     - `rast`: the `Rast` of the same draw (`tri_id`, `depth`).
     - `pos`: (V, 4) float32 clip-space positions (gradients flow to them).
     - `tri`: (T, 3) int32 triangles.
+    - `nbr`: optional (T, 3) int32 topology from `neighbours(tri)` (computed if None).
+    - `capacity`: static number of candidate pixel pairs blended on the fast path
+      (default 16·(W + H)); beyond it every pair is blended.
 
     **Returns:** (H, W, C) float32, equal to `color` away from silhouette edges.
     """
     if tri.shape[0] == 0:
         return color
     h, w = rast.tri_id.shape
-    p = pixel_ndc((w, h))
-    ids, dep = rast.tri_id, jax.lax.stop_gradient(rast.depth)
-    lines, nbr = edge_table(pos, tri), neighbours(tri)
-    out = color
-    if w > 1:
-        da, db = _pair_blend(
-            color[:, :-1], color[:, 1:], ids[:, :-1], ids[:, 1:], dep[:, :-1], dep[:, 1:],
-            p[:, :-1], p[:, 1:], lines, nbr,
-        )  # fmt: skip
-        out = out.at[:, :-1].add(da).at[:, 1:].add(db)
-    if h > 1:
-        da, db = _pair_blend(
-            color[:-1], color[1:], ids[:-1], ids[1:], dep[:-1], dep[1:], p[:-1], p[1:],
-            lines, nbr,
-        )  # fmt: skip
-        out = out.at[:-1].add(da).at[1:].add(db)
-    return out
+    n_ch = color.shape[-1]
+    nbr = neighbours(tri) if nbr is None else nbr
+    lines, front = edge_table(pos, tri)
+    sil = _silhouette(jnp.asarray(nbr), jax.lax.stop_gradient(front))
+    ids = rast.tri_id.reshape(-1)
+    dep = jax.lax.stop_gradient(rast.depth).reshape(-1)
+    flat = color.reshape(-1, n_ch)
+    p = pixel_ndc((w, h)).reshape(-1, 2).T  # (2, H*W)
+    pa, pb = _pairs(h, w)
+    # Candidates: different triangles, one of which has a silhouette edge.
+    has_sil = jnp.any(sil, axis=1)
+    ia, ib = ids[pa], ids[pb]
+    cand = (ia != ib) & (
+        ((ia >= 0) & has_sil[jnp.maximum(ia, 0)]) | ((ib >= 0) & has_sil[jnp.maximum(ib, 0)])
+    )
+    cap = int(capacity) if capacity is not None else 16 * (w + h)
+    cap = max(1, min(cap, pa.shape[0]))
+
+    def blend(sel_a, sel_b):
+        da, db = _blend_pairs(flat[sel_a], flat[sel_b], ids[sel_a], ids[sel_b], dep[sel_a],
+                              dep[sel_b], p[:, sel_a], p[:, sel_b], lines, sil)  # fmt: skip
+        return jnp.zeros_like(flat).at[sel_a].add(da).at[sel_b].add(db)
+
+    def compact(_):
+        (sel,) = jnp.nonzero(cand, size=cap, fill_value=pa.shape[0])
+        ok = sel < pa.shape[0]
+        sa = jnp.where(ok, jnp.asarray(pa)[jnp.minimum(sel, pa.shape[0] - 1)], 0)
+        sb = jnp.where(ok, jnp.asarray(pb)[jnp.minimum(sel, pa.shape[0] - 1)], 0)
+        # Padding entries pair pixel 0 with itself: same id, so they blend nothing.
+        return blend(sa, sb)
+
+    def everything(_):
+        return blend(jnp.asarray(pa), jnp.asarray(pb))
+
+    delta = jax.lax.cond(jnp.sum(cand) <= cap, compact, everything, None)
+    return (flat + delta).reshape(color.shape)

@@ -84,11 +84,14 @@ def _mesh(spec: str | None, effect):
 
 
 def _render_effect(effect, mesh, size, params, t=None):
+    """One frame of an effect: multi-pass effects draw their own scene (`render_scene`)."""
     from . import _render
 
     kw = dict(effect.render_kwargs())
     if t is not None:
         kw["time"] = t
+    if hasattr(effect, "render_scene"):
+        return effect.render_scene(size, params=params, mesh=mesh, time=kw.get("time", 0.0))
     cam = effect.default_camera(aspect=size[0] / size[1])
     return _render.render(effect, mesh, cam, size, params=params, **kw)
 

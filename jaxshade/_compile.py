@@ -126,7 +126,7 @@ def _apply(op: str, vals, attrs, tau):
     if op == "overwrite":
         return _lower._overwrite(vals, attrs)
     if op == "extract":
-        return vals[0][jnp.array(attrs[0])]
+        return _lower.extract(vals[0], attrs[0])
     raise ValueError(f"no lowering for {op!r}")  # pragma: no cover - a jaxshade bug
 
 
@@ -345,7 +345,8 @@ class _FragmentEval:
             o, n, persp = ctx.offsets[ins.args[0]]
             b_persp, b_lin = self.bary()
             b = b_persp if persp else b_lin
-            return b @ ctx.tri_vary[:, o : o + n]
+            tv = ctx.tri_vary
+            return b[0] * tv[0, o : o + n] + b[1] * tv[1, o : o + n] + b[2] * tv[2, o : o + n]
         if ins.op == "builtin":
             return ctx.hooks[ins.attrs[0]](self.p, ctx.tri_clip, self.bary())
         if ins.op == "sample_texture":
@@ -373,7 +374,14 @@ class _FragmentEval:
 
         w, h = ctx.size
         jac = jax.jacfwd(arg)(jax.lax.stop_gradient(self.p)) * jnp.array([2.0 / w, -2.0 / h])
-        return jax.lax.stop_gradient(jnp.sum(jnp.abs(jac), axis=-1))
+        return jax.lax.stop_gradient(jnp.abs(jac[:, 0]) + jnp.abs(jac[:, 1]))
+
+
+def _cmin(v: jax.Array) -> jax.Array:
+    out = v[0]
+    for i in range(1, v.shape[0]):
+        out = jnp.minimum(out, v[i])
+    return out
 
 
 def eval_fragment(ctx: FragmentContext, p: jax.Array):
@@ -394,11 +402,11 @@ def eval_fragment(ctx: FragmentContext, p: jax.Array):
         w, h = ctx.size
 
         def kill_arg(q, k=k):
-            return jnp.min(ctx.evaluate(q, (k,))[k])
+            return _cmin(ctx.evaluate(q, (k,))[k])
 
         jac = jax.jacfwd(kill_arg)(jax.lax.stop_gradient(p)) * jnp.array([2.0 / w, -2.0 / h])
-        tau = jax.lax.stop_gradient(jnp.sum(jnp.abs(jac)))
-        alive = alive * _lower.step_ge(jnp.min(x), tau)
+        tau = jax.lax.stop_gradient(jnp.abs(jac[0]) + jnp.abs(jac[1]))
+        alive = alive * _lower.step_ge(_cmin(x), tau)
     return col, alive
 
 

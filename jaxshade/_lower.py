@@ -65,9 +65,41 @@ def _floor_jvp(primals, tangents):
     return floor(x, tau), jnp.where(near, dx / tau, 0.0)
 
 
+# Small-vector helpers, written component by component. The library evaluates one
+# vertex or pixel under `jax.vmap` with the batch on the LAST axis (structure of
+# arrays); component-wise expressions then become fused loops over contiguous rows,
+# whereas reductions, `jnp.dot` or `jnp.cross` over a 3-wide axis run many times slower
+# on XLA's CPU backend.
+
+
+def comps(v: jax.Array) -> list[jax.Array]:
+    """The components of a (k,) value as k scalars."""
+    return [v[i] for i in range(v.shape[0])]
+
+
+def csum(v: jax.Array) -> jax.Array:
+    """Sum of the components of a (k,) value, as a scalar."""
+    out = v[0]
+    for i in range(1, v.shape[0]):
+        out = out + v[i]
+    return out
+
+
+def dot(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Scalar dot product of two (k,) values."""
+    return csum(a * b)
+
+
+def cross(a: jax.Array, b: jax.Array) -> jax.Array:
+    """(3,) cross product of the first three components."""
+    return jnp.stack(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
 def _safe_norm(v: jax.Array) -> jax.Array:
     # sqrt with a finite gradient at 0
-    sq = jnp.sum(v * v)
+    sq = dot(v, v)
     return jnp.where(sq > _EPS, jnp.sqrt(jnp.where(sq > _EPS, sq, 1.0)), 0.0)
 
 
@@ -76,41 +108,49 @@ def _normalize(v: jax.Array) -> jax.Array:
     return v / jnp.where(n > 0, n, 1.0)
 
 
-def _mat(m: jax.Array) -> jax.Array:
-    k = 4 if m.shape[0] == 16 else 3
-    return m.reshape(k, k)
+def _vecmat(v: jax.Array, m: jax.Array, k: int, n: int, stride: int) -> jax.Array:
+    """Row vector v (k,) times the k x n upper-left block of a flat row-major matrix."""
+    return jnp.stack([csum(jnp.stack([v[r] * m[r * stride + c] for r in range(k)]))
+                      for c in range(n)])  # fmt: skip
 
 
 def _m44(v: jax.Array, m: jax.Array) -> jax.Array:
     if v.shape[0] == 3:
         v = jnp.concatenate([v, jnp.ones((1,), v.dtype)])
-    return v @ _mat(m)
+    return _vecmat(v, m, 4, 4, 4)
 
 
 def _m33(v: jax.Array, m: jax.Array) -> jax.Array:
-    return v[:3] @ _mat(m)[:3, :3]
+    return _vecmat(v, m, 3, 3, 4 if m.shape[0] == 16 else 3)
 
 
 def _pack(s: jax.Array) -> jax.Array:
     # Minko 2's pack: comp = frac(s·(256³, 256², 256, 1)); rgba = comp − comp.xxyz·(0, 1/256…)
     comp = s * jnp.array([256.0**3, 256.0**2, 256.0, 1.0])
     comp = comp - jnp.floor(comp)
-    return comp - comp[jnp.array([0, 0, 1, 2])] * jnp.array([0.0, 1 / 256, 1 / 256, 1 / 256])
+    prev = jnp.stack([comp[0], comp[0], comp[1], comp[2]])
+    return comp - prev * jnp.array([0.0, 1 / 256, 1 / 256, 1 / 256])
 
 
 def _unpack(c: jax.Array) -> jax.Array:
-    return jnp.dot(c, jnp.array([1 / 256.0**3, 1 / 256.0**2, 1 / 256.0, 1.0]))[None]
+    return dot(c, jnp.array([1 / 256.0**3, 1 / 256.0**2, 1 / 256.0, 1.0]))[None]
 
 
 def _construct(args, attrs):
-    flat = jnp.concatenate([jnp.reshape(a, (-1,)) for a in args])
-    return flat[jnp.array(attrs[0])]
+    flat = [x for a in args for x in comps(a)]
+    return jnp.stack([flat[i] for i in attrs[0]])
 
 
 def _overwrite(args, attrs):
     v, x = args
-    idx = jnp.array(attrs[0])
-    return v.at[idx].set(jnp.broadcast_to(x, idx.shape))
+    out = comps(v)
+    for j, i in enumerate(attrs[0]):
+        out[i] = x[0] if x.shape[0] == 1 else x[j]
+    return jnp.stack(out)
+
+
+def extract(v: jax.Array, idx) -> jax.Array:
+    return jnp.stack([v[i] for i in idx])
 
 
 def _rsqrt(x):
@@ -154,13 +194,13 @@ SIMPLE = {
         jnp.clip((x - e0) / (e1 - e0), 0.0, 1.0)
     ),
     "linstep": lambda e0, e1, x: jnp.clip((x - e0) / (e1 - e0), 0.0, 1.0),
-    "dot_product2": lambda a, b: jnp.dot(a[:2], b[:2])[None],
-    "dot_product3": lambda a, b: jnp.dot(a[:3], b[:3])[None],
-    "dot_product4": lambda a, b: jnp.dot(a[:4], b[:4])[None],
-    "cross_product": lambda a, b: jnp.cross(a[:3], b[:3]),
+    "dot_product2": lambda a, b: dot(a[:2], b[:2])[None],
+    "dot_product3": lambda a, b: dot(a[:3], b[:3])[None],
+    "dot_product4": lambda a, b: dot(a[:4], b[:4])[None],
+    "cross_product": cross,
     "normalize": _normalize,
     "length": lambda v: _safe_norm(v)[None],
-    "reflect": lambda v, n: v - 2.0 * jnp.dot(v, n) * n,
+    "reflect": lambda v, n: v - 2.0 * dot(v, n) * n,
     "multiply4x4": _m44,
     "multiply3x3": _m33,
     "pack": _pack,

@@ -30,6 +30,7 @@ from ._render import (
     check_params,
     draw_into,
     mesh_inputs,
+    mesh_topology,
 )
 from ._states import make_states
 
@@ -146,7 +147,8 @@ def render_passes(
         xf = jnp.eye(4) if p.transform is None else jnp.asarray(p.transform, jnp.float32)
         clear = _rgba(p.clear, f"{p.label}: `clear`")
         statics.append((prog, tsize, st, p.target, tuple(sorted(src.items()))))
-        dyn.append((check_params(prog, p.params), attrs, tri, cam, tex, xf, clear))
+        nbr = mesh_topology(p.mesh) if st.antialias else None
+        dyn.append((check_params(prog, p.params), attrs, tri, cam, tex, xf, clear, nbr))
     bg = _rgba(background, "`background`")
     screen, targets = _passes_jit(tuple(statics), (w_img, h_img), dyn, bg,
                                   jnp.asarray(time, jnp.float32))  # fmt: skip
@@ -171,7 +173,7 @@ def _passes_impl(statics, size, dyn, bg, time):
     w_img, h_img = size
     screen = (jnp.broadcast_to(bg, (h_img, w_img, 4)), jnp.ones((h_img, w_img), jnp.float32))
     targets: dict[str, tuple[jax.Array, jax.Array]] = {}
-    for (prog, tsize, st, target, src), (params, attrs, tri, cam, tex, xf, clear) in zip(
+    for (prog, tsize, st, target, src), (params, attrs, tri, cam, tex, xf, clear, nbr) in zip(
         statics, dyn, strict=True
     ):
         tex = dict(tex)
@@ -188,7 +190,7 @@ def _passes_impl(statics, size, dyn, bg, time):
             tw, th = tsize
             color = jnp.broadcast_to(clear, (th, tw, 4))
             depth = jnp.ones((th, tw), jnp.float32)
-        d = _Draw(prog, tsize, st, params, attrs, tri, cam, tex, time, xf)
+        d = _Draw(prog, tsize, st, params, attrs, tri, cam, tex, time, xf, nbr)
         out = draw_into(d, color, depth)
         if target is None:
             screen = out

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._antialias import antialias
+from ._antialias import antialias, neighbours
 from ._camera import Camera
 from ._compile import FragmentContext, Program, eval_fragment, eval_uniforms, eval_vertex
 from ._ops import canonical_name
@@ -139,6 +139,24 @@ def mesh_inputs(prog: Program, mesh) -> tuple[dict[str, jax.Array], jax.Array]:
     return attrs, jnp.asarray(mesh.triangles, jnp.int32)
 
 
+_TOPOLOGY: dict[tuple, np.ndarray] = {}
+
+
+def mesh_topology(mesh) -> np.ndarray | None:
+    """(T, 3) int32 edge neighbours of a concrete mesh (cached), None if it is traced."""
+    tri = mesh.triangles
+    if isinstance(tri, jax.core.Tracer):
+        return None
+    tri = np.asarray(tri, np.int32)
+    key = (tri.shape, hash(tri.tobytes()))
+    nbr = _TOPOLOGY.get(key)
+    if nbr is None:
+        if len(_TOPOLOGY) > 64:
+            _TOPOLOGY.clear()
+        nbr = _TOPOLOGY[key] = neighbours(tri)
+    return nbr
+
+
 def _builtins(cam: Camera, transform: jax.Array, size, time) -> dict[str, jax.Array]:
     model = transform
     view = cam.view_matrix()
@@ -170,32 +188,44 @@ def _builtins(cam: Camera, transform: jax.Array, size, time) -> dict[str, jax.Ar
 # Per-pixel hooks used by the fragment evaluator
 
 
+def _lines(p: jax.Array, v: jax.Array) -> list[jax.Array]:
+    """e_i = det(p~, v_j, v_k) for i = 0, 1, 2: the homogeneous edge functions at NDC
+    point p (2,) of the triangle with clip vertices v (3, 4); component by component."""
+    x, y, w = v[:, 0], v[:, 1], v[:, 3]
+    out = []
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        cx = y[j] * w[k] - w[j] * y[k]
+        cy = w[j] * x[k] - x[j] * w[k]
+        cw = x[j] * y[k] - y[j] * x[k]
+        out.append((cx, cy, cw))
+    return out
+
+
 def persp_bary(p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Barycentrics at NDC point p (2,) of the triangle with clip vertices v (3, 4).
 
     Returns (perspective-correct (3,), window-linear (3,)).
     """
-    q = jnp.concatenate([p, jnp.ones((1,), p.dtype)])
-    h = v[:, jnp.array([0, 1, 3])]
-    beta = jnp.stack([jnp.dot(q, jnp.cross(h[(i + 1) % 3], h[(i + 2) % 3])) for i in range(3)])
-    total = jnp.sum(beta)
+    beta = jnp.stack([c[0] * p[0] + c[1] * p[1] + c[2] for c in _lines(p, v)])
+    total = beta[0] + beta[1] + beta[2]
     b = beta / jnp.where(total != 0, total, 1.0)
     bw = b * v[:, 3]
-    lin = bw / jnp.where(jnp.sum(bw) != 0, jnp.sum(bw), 1.0)
-    return b, lin
+    sw = bw[0] + bw[1] + bw[2]
+    return b, bw / jnp.where(sw != 0, sw, 1.0)
 
 
 def _edge_distance(size):
     w_img, h_img = size
 
     def f(p, v, bary):
-        q = jnp.concatenate([p, jnp.ones((1,), p.dtype)])
-        h = v[:, jnp.array([0, 1, 3])]
+        # Distance in window pixels to each edge line (the line through the projected
+        # edge, which stays right for clipped triangles): |e_i| / |grad_window e_i|.
         out = []
-        for i in range(3):
-            c = jnp.cross(h[(i + 1) % 3], h[(i + 2) % 3])  # edge line in homogeneous NDC
-            grad = jnp.stack([2.0 * c[0] / w_img, 2.0 * c[1] / h_img])
-            out.append(jnp.abs(jnp.dot(q, c)) / jnp.maximum(jnp.linalg.norm(grad), 1e-20))
+        for cx, cy, cw in _lines(p, v):
+            gx, gy = 2.0 * cx / w_img, 2.0 * cy / h_img
+            norm = jnp.sqrt(jnp.maximum(gx * gx + gy * gy, 1e-30))
+            out.append(jnp.abs(cx * p[0] + cy * p[1] + cw) / norm)
         return jnp.stack(out)
 
     return f
@@ -206,8 +236,8 @@ def _fragment_position(size):
 
     def f(p, v, bary):
         b = bary[0]
-        z = jnp.dot(b, v[:, 2])
-        w = jnp.dot(b, v[:, 3])
+        z = b[0] * v[0, 2] + b[1] * v[1, 2] + b[2] * v[2, 2]
+        w = b[0] * v[0, 3] + b[1] * v[1, 3] + b[2] * v[2, 3]
         x_win = (p[0] + 1.0) * 0.5 * w_img
         y_win = (1.0 - p[1]) * 0.5 * h_img
         return jnp.stack([x_win, y_win, (z / w) * 0.5 + 0.5, 1.0 / w])
@@ -233,14 +263,13 @@ class _Draw:
     """One draw's vertex stage, rasterization and fragment stage, traced (no validation)."""
 
     def __init__(self, prog: Program, size, states: States, params, attrs, tri, cam, textures,
-                 time, transform):  # fmt: skip
+                 time, transform, nbr=None):  # fmt: skip
         TRACES["render"] += 1
+        self.nbr = nbr  # (T, 3) mesh topology for antialiasing, or None
         self.prog, self.size, self.st, self.tri, self.textures = prog, size, states, tri, textures
         self.uni = eval_uniforms(prog, params, _builtins(cam, transform, size, time))
         n_vert = next(iter(attrs.values())).shape[0]
-        self.clip, self.vary = jax.vmap(lambda a, i: eval_vertex(prog, self.uni, a, i))(
-            attrs, jnp.arange(n_vert, dtype=jnp.int32)
-        )
+        self.clip, self.vary = vertex_stage(prog, self.uni, attrs, n_vert)
         mips = {
             ins.attrs[0]: construct_mip(textures[ins.attrs[0]])
             for ins in prog.instrs
@@ -279,8 +308,12 @@ class _Draw:
             ctx = FragmentContext(prog, uni, tc, tv, self.size, self.textures, self.hooks)
             return eval_fragment(ctx, p)
 
-        rgba, alive = jax.vmap(one)(pixel_ndc(self.size).reshape(-1, 2), tri_clip, tri_vary)
-        rgba = jnp.where(covered[:, None], rgba, 0.0).reshape(h_img, w_img, 4)
+        # Batch on the last axis (structure of arrays): see `jaxshade._lower`.
+        p = pixel_ndc(self.size).reshape(-1, 2)
+        rgba, alive = jax.vmap(one, in_axes=-1, out_axes=-1)(
+            p.T, jnp.moveaxis(tri_clip, 0, -1), jnp.moveaxis(tri_vary, 0, -1)
+        )
+        rgba = jnp.where(covered[:, None], rgba.T, 0.0).reshape(h_img, w_img, 4)
         alive = jnp.where(covered, alive, 0.0).reshape(h_img, w_img)
         return rgba, alive
 
@@ -305,7 +338,8 @@ def draw_into(d: _Draw, color: jax.Array, depth: jax.Array):
         covered = (tri_id >= 0)[..., None]
         out = jnp.where(covered, d.write(rgba, color), color)
         if st.antialias:
-            out = antialias(out, Rast(tri_id, jnp.zeros(tri_id.shape + (3,)), dep), d.clip, d.tri)
+            rast = Rast(tri_id, jnp.zeros(tri_id.shape + (3,)), dep)
+            out = antialias(out, rast, d.clip, d.tri, nbr=d.nbr)
         new_depth = jnp.where(covered[..., 0] & st.depth_write, dep, depth)
         return out, new_depth
     if st.opaque:
@@ -381,8 +415,8 @@ def _peel_front_to_back(d: _Draw, color, depth):
     return acc + trans[..., None] * color, (best if d.st.depth_write else depth)
 
 
-def _render_impl(prog, size, states, params, attrs, tri, cam, textures, bg, time, xf):
-    d = _Draw(prog, size, states, params, attrs, tri, cam, textures, time, xf)
+def _render_impl(prog, size, states, params, attrs, tri, cam, textures, bg, time, xf, nbr):
+    d = _Draw(prog, size, states, params, attrs, tri, cam, textures, time, xf, nbr)
     w_img, h_img = size
     color = jnp.broadcast_to(bg, (h_img, w_img, 4))
     img, _ = draw_into(d, color, jnp.ones((h_img, w_img), jnp.float32))
@@ -450,7 +484,7 @@ def render(
     states = make_states(culling=culling, antialias=antialias)
     return _render_jit(
         prog, (w_img, h_img), states, pvals, attrs, tri, camera, tex, bg,
-        jnp.asarray(time, jnp.float32), xf,
+        jnp.asarray(time, jnp.float32), xf, mesh_topology(mesh) if antialias else None,
     )  # fmt: skip
 
 
@@ -469,7 +503,17 @@ def evaluate_vertices(
     xf = jnp.eye(4, dtype=jnp.float32) if transform is None else jnp.asarray(transform, jnp.float32)
     uni = eval_uniforms(prog, pvals, _builtins(camera, xf, (1, 1), time))
     n_vert = next(iter(attrs.values())).shape[0]
-    clip, vary = jax.vmap(lambda a, i: eval_vertex(prog, uni, a, i))(
-        attrs, jnp.arange(n_vert, dtype=jnp.int32)
-    )
+    clip, vary = vertex_stage(prog, uni, attrs, n_vert)
     return {"position": clip, "varyings": vary}
+
+
+def vertex_stage(prog: Program, uni, attrs: dict, n_vert: int):
+    """The vertex stage over all vertices: (clip (V, 4), varyings (V, K)).
+
+    One vertex at a time under `jax.vmap`, batch on the last axis (see `jaxshade._lower`).
+    """
+    soa = {k: v.T for k, v in attrs.items()}
+    clip, vary = jax.vmap(lambda a, i: eval_vertex(prog, uni, a, i), in_axes=-1, out_axes=-1)(
+        soa, jnp.arange(n_vert, dtype=jnp.int32)
+    )
+    return clip.T, vary.T

@@ -1,0 +1,1398 @@
+"""`jaxshade bench`: compile time, steady state, gradients and memory, beside OpenGL.
+
+What is measured (see benchmarks/README.md for how to read the output):
+
+* **The table.** A standard scene, an icosphere of 1,280 / 20,480 / 81,920 triangles
+  (`meshes.icosphere(3 / 5 / 6)`) filling about 60% of a square viewport (the camera
+  distance is derived analytically and the coverage measured with `rasterize`), at 256²,
+  512² and 1024², shaded by (a) `Lambert`, per-pixel Lambert written in the DSL, and (b)
+  the `cel-shading` effect. Each cell runs in a FRESH Python process (so cells cannot
+  pollute each other's memory or caches, and jax's persistent compilation cache is off):
+
+  - *first call*: the first `render` in the process (graph build + trace + XLA compile +
+    one frame), a real cold compile;
+  - *forward*: one `render` frame, `block_until_ready`;
+  - *value_and_grad*: of the mean squared difference to a fixed target image, with
+    respect to every parameter of the effect (one jit);
+  - *jacfwd*: of the image with respect to 3 parameters (Lambert: the light direction;
+    cel: thickness, ambient and the light's x component);
+  - *llvmpipe*: the same mesh, camera and Lambert shading in GLSL through moderngl on
+    Mesa's llvmpipe (`benchmarks/gl_lambert.py`), draw + `fbo.read` of the float32 RGBA
+    buffer;
+  - *peak RSS* (`ru_maxrss`) of the process after the jaxshade work, before OpenGL
+    starts.
+
+  After warm-up, the forward, value_and_grad, jacfwd and llvmpipe frames are timed in
+  interleaved rounds (the order rotates every round), so that machine noise hits them
+  alike. Times are medians over the rounds; ratios (jaxshade/llvmpipe, vg/forward,
+  jacfwd/forward) are medians of the per-round ratios, i.e. of measurements taken seconds
+  apart in the same process.
+
+* **Batch**: 8 cameras through one `jax.vmap` against 8 sequential `render` calls
+  (512², 20,480 triangles, Lambert), interleaved.
+* **First call of every registered effect** at 512² (fresh process each).
+* **Linearity**: time(2T)/time(T) at fixed resolution (per doubling, from the 16x and 4x
+  steps of the table: (t2/t1) ** (log 2 / log(T2/T1))) and time(4P)/time(P) at fixed
+  triangle count, from the forward column.
+* **Adversarial scenes**, each first checked against the NumPy reference rasterizer
+  (`tests/reference.py`) at 32x32 (tri_id equal everywhere except at pixels the
+  reference flags as z-fighting or, for the near-plane scene, within 1/8 pixel of an edge,
+  and the distinct visible triangle ids counted on both sides), then timed at 512² beside
+  the standard 20k scene's rasterization in the same process: one triangle covering the
+  screen, 1M sub-pixel triangles, 100k triangles inside one 4x4-pixel tile, and a close-up
+  whose near plane cuts most triangles of a bumpy wall.
+
+`main(quick, out, sizes, markdown)` is what `jaxshade bench` and `benchmarks/run.py` call.
+The per-cell work runs in subprocesses started as
+`python -m jaxshade._bench --worker KIND --spec JSON --result PATH`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import importlib.util
+import json
+import math
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import traceback
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+
+# --------------------------------------------------------------------------------------
+# Configuration
+
+TRIANGLES = {1280: 3, 20480: 5, 81920: 6}  # triangle count -> icosphere subdivisions
+FULL_SIZES = (256, 512, 1024)
+QUICK_SIZES = (256, 512)
+FULL_TRIANGLES = (1280, 20480, 81920)
+QUICK_TRIANGLES = (1280, 20480)
+COVERAGE = 0.60  # fraction of the viewport the sphere should cover
+FOV_Y = 45.0  # degrees
+LIGHT = (1.0, -1.0, -1.0)  # the direction the light travels
+DIFFUSE = (1.0, 0.8, 0.6, 1.0)
+BACKGROUND = (0.0, 0.0, 0.0, 1.0)
+ROUNDS = 12  # interleaved timing rounds per cell (>= 10)
+QUICK_ROUNDS = 10
+BATCH = 8
+BATCH_SIZE, BATCH_TRIANGLES = 512, 20480
+ADVERSARIAL_SIZE = 512
+CHECK_SIZE = 32
+CELL_TIMEOUT_S = 1800.0
+
+# Targets from the issue: (key, description, limit).
+TARGET_GL_RATIO = 2.0
+TARGET_VG_RATIO = 3.0
+TARGET_JAC_RATIO = 4.0
+TARGET_FIRST_CALL_S = 3.0
+TARGET_RSS_MB = 2048.0
+LINEARITY_SLACK = 1.10  # a 10% margin for timing noise on top of exact linearity
+
+
+def _repo_root() -> str:
+    """The directory holding `jaxshade/` (a source checkout has tests/ and benchmarks/)."""
+    return os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _load_file_module(name: str, relpath: str):
+    """Import a module from a file of the source checkout, or return None if absent."""
+    path = os.path.join(_repo_root(), relpath)
+    if not os.path.isfile(path):
+        return None
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        return None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def load_reference():
+    """`tests/reference.py` (the NumPy reference rasterizer), or None outside a checkout."""
+    return _load_file_module("_jaxshade_bench_reference", os.path.join("tests", "reference.py"))
+
+
+def load_gl_peer():
+    """`benchmarks/gl_lambert.py` (the OpenGL peer), or None outside a checkout."""
+    return _load_file_module("_jaxshade_bench_gl", os.path.join("benchmarks", "gl_lambert.py"))
+
+
+def gl_unavailable_reason() -> str | None:
+    """None when the OpenGL peer can run, else why not (moderngl, EGL or the file)."""
+    gl = load_gl_peer()
+    if gl is None:
+        return "benchmarks/gl_lambert.py not found (run from a source checkout)"
+    return gl.gl_unavailable_reason()
+
+
+# --------------------------------------------------------------------------------------
+# The standard scene
+
+
+def _lambert_class():
+    import jaxshade as js
+
+    class Lambert(js.Shader):
+        """Per-pixel Lambert: diffuse * saturate(-dot(normalize(light), n))."""
+
+        def output_position(self):
+            return self.multiply4x4(self.vertex_position, self.local_to_screen_matrix)
+
+        def output_color(self):
+            n = self.normalize(self.interpolate(self.vertex_normal))
+            light = self.normalize(self.param("light direction", LIGHT))
+            lambert = self.saturate(-self.dot_product3(light, n))
+            diffuse = self.param("diffuse color", DIFFUSE)
+            return self.float4(diffuse.rgb * lambert, diffuse.a)
+
+    return Lambert
+
+
+_LAMBERT: Any = None
+
+
+def lambert_shader():
+    """The benchmark's Lambert shader (a `jaxshade.Shader`; one class per process)."""
+    global _LAMBERT
+    if _LAMBERT is None:
+        _LAMBERT = _lambert_class()
+    return _LAMBERT()
+
+
+def camera_distance(coverage: float = COVERAGE, fov_y: float = FOV_Y, radius: float = 1.0):
+    """Eye distance at which a sphere covers `coverage` of a square viewport.
+
+    The sphere's silhouette is a disc of NDC radius r = tan(a) / tan(fov/2) with
+    sin(a) = radius / distance; its area fraction of the [-1, 1]² square is pi r² / 4.
+    """
+    r = math.sqrt(4.0 * coverage / math.pi)
+    a = math.atan(r * math.tan(math.radians(fov_y) / 2.0))
+    return radius / math.sin(a)
+
+
+def standard_camera(eye_direction=(0.0, 0.0, 1.0)):
+    """The standard camera: looking at the origin from `camera_distance()` along a direction."""
+    import jaxshade as js
+
+    d = np.asarray(eye_direction, np.float64)
+    eye = d / np.linalg.norm(d) * camera_distance()
+    return js.Camera.look_at(eye=tuple(eye), target=(0.0, 0.0, 0.0), fov_y=FOV_Y)
+
+
+def standard_mesh(n_tri: int):
+    """The standard icosphere of `n_tri` triangles (1280, 20480 or 81920)."""
+    import jaxshade as js
+
+    if n_tri not in TRIANGLES:
+        raise ValueError(f"triangle count must be one of {sorted(TRIANGLES)}, got {n_tri}")
+    return js.meshes.icosphere(TRIANGLES[n_tri])
+
+
+def coverage_mask(shader, mesh, cam, size: int, params=None) -> np.ndarray:
+    """(size, size) bool: the pixels `rasterize` covers with `mesh` seen by `cam`.
+
+    The clip positions come from `shader`'s vertex stage (with `params`); one jit.
+    """
+    import jax
+
+    import jaxshade as js
+
+    def ids(p):
+        clip = js.evaluate_vertices(shader, mesh, cam, params=p)["position"]
+        return js.rasterize(clip, mesh.triangles, (size, size)).tri_id
+
+    return np.asarray(jax.jit(ids)(params)) >= 0
+
+
+@dataclass
+class EffectSetup:
+    """How one effect is benchmarked: shader, parameters, target and the 3 jacfwd inputs."""
+
+    name: str
+    shader: Any
+    params: dict[str, np.ndarray]  # every parameter, float32
+    target: dict[str, np.ndarray]  # the parameters of the fixed target image
+    jac_names: tuple[str, ...]  # what the 3 jacfwd inputs are
+    jac_x0: np.ndarray  # (3,)
+    jac_params: Callable[[Any], dict[str, Any]]  # x (3,) -> params
+    mesh_fn: Callable[[Any], Any]  # prepare a mesh for the effect
+
+
+def effect_setup(name: str) -> EffectSetup:
+    """The benchmark configuration of effect `name` ("lambert" or "cel-shading")."""
+    import jax.numpy as jnp
+
+    if name == "lambert":
+        shader = lambert_shader()
+        params = {
+            "light_direction": np.array(LIGHT, np.float32),
+            "diffuse_color": np.array(DIFFUSE, np.float32),
+        }
+        target = {
+            "light_direction": np.array([0.8, -1.1, -0.9], np.float32),
+            "diffuse_color": np.array([0.9, 0.85, 0.5, 1.0], np.float32),
+        }
+
+        def jac_params(x):
+            return {"light_direction": x, "diffuse_color": jnp.asarray(params["diffuse_color"])}
+
+        return EffectSetup(
+            name, shader, params, target, ("light_x", "light_y", "light_z"),
+            params["light_direction"].copy(), jac_params, lambda m: m,
+        )  # fmt: skip
+    if name == "cel-shading":
+        from jaxshade import effects
+
+        shader = effects.get("cel-shading")
+        params = {k: np.atleast_1d(np.asarray(v, np.float32)) for k, v in shader.parameters.items()}
+        params = {k: v.reshape(()) if v.size == 1 else v for k, v in params.items()}
+        target = dict(params)
+        target["thickness"] = np.float32(params["thickness"] * 1.25)
+        target["ambient"] = np.float32(params["ambient"] + 0.1)
+        target["light_direction"] = params["light_direction"] + np.float32([0.0, 0.1, -0.3])
+
+        def jac_params(x):
+            out: dict[str, Any] = {k: jnp.asarray(v) for k, v in params.items()}
+            out["thickness"] = x[0]
+            out["ambient"] = x[1]
+            out["light_direction"] = out["light_direction"].at[0].set(x[2])
+            return out
+
+        x0 = np.array(
+            [params["thickness"], params["ambient"], params["light_direction"][0]], np.float32
+        )
+        return EffectSetup(
+            name, shader, params, target, ("thickness", "ambient", "light_x"), x0, jac_params,
+            shader.prepare_mesh,
+        )  # fmt: skip
+    raise ValueError(f"unknown benchmark effect {name!r}; valid: lambert, cel-shading")
+
+
+def effects_available() -> str | None:
+    """None when `jaxshade.effects` (with cel-shading) imports, else the reason."""
+    try:
+        from jaxshade import effects
+
+        effects.get("cel-shading")
+    except Exception as exc:  # an ImportError, or a broken effect
+        return f"jaxshade.effects is not usable ({type(exc).__name__}: {exc})"
+    return None
+
+
+# --------------------------------------------------------------------------------------
+# Timing helpers
+
+
+def _ready(out: Any) -> Any:
+    """Wait for every JAX array in `out` (other leaves, e.g. GL bytes, are already done)."""
+    import jax
+
+    for leaf in jax.tree_util.tree_leaves(out):
+        wait = getattr(leaf, "block_until_ready", None)
+        if wait is not None:
+            wait()
+    return out
+
+
+def clock(fn: Callable[[], Any]) -> float:
+    """Seconds of one call of `fn`, including waiting for its JAX results."""
+    t0 = time.perf_counter()
+    _ready(fn())
+    return time.perf_counter() - t0
+
+
+def interleaved(
+    fns: dict[str, Callable[[], Any]], rounds: int, warmup: int = 2
+) -> dict[str, list[float]]:
+    """Time every function once per round, rotating the order every round.
+
+    `warmup` untimed calls of each function come first. Interleaving makes slow phases of a
+    noisy machine hit all functions alike, so per-round ratios stay meaningful.
+    """
+    names = list(fns)
+    for _ in range(warmup):
+        for n in names:
+            _ready(fns[n]())
+    samples: dict[str, list[float]] = {n: [] for n in names}
+    for r in range(rounds):
+        k = r % len(names)
+        for n in names[k:] + names[:k]:
+            samples[n].append(clock(fns[n]))
+    return samples
+
+
+def summary(xs: Sequence[float]) -> dict[str, Any]:
+    """Median, min, max, quartiles and the raw samples (seconds)."""
+    xs = [float(x) for x in xs]
+    if not xs:
+        return {"n": 0}
+    q = np.percentile(xs, [25, 75]) if len(xs) > 1 else (xs[0], xs[0])
+    return {
+        "n": len(xs),
+        "median": statistics.median(xs),
+        "min": min(xs),
+        "max": max(xs),
+        "q1": float(q[0]),
+        "q3": float(q[1]),
+        "samples": xs,
+    }
+
+
+def paired_ratio(a: Sequence[float], b: Sequence[float]) -> float:
+    """Median over rounds of a[i] / b[i] (the two measured in the same round)."""
+    return statistics.median(x / y for x, y in zip(a, b, strict=True))
+
+
+def rss_mb() -> float:
+    """Peak resident set size of this process so far, in MiB (Linux ru_maxrss is KiB)."""
+    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return kb / 1024.0 if sys.platform != "darwin" else kb / 2**20
+
+
+def calibration_kernel() -> Callable[[], Any]:
+    """A fixed CPU workload (about 10 ms) timed beside every measurement.
+
+    Its time tracks how fast the (shared, noisy) machine is at that moment; dividing a
+    cell's forward time by it, round by round, makes times from different cells (and
+    different processes) comparable: `linearity` uses these calibrated times.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    x = jnp.asarray(np.random.default_rng(0).standard_normal((256, 256)), jnp.float32)
+    y = jnp.asarray(np.random.default_rng(1).standard_normal(1 << 16), jnp.float32)
+
+    @jax.jit
+    def work(x, y):
+        for _ in range(2):
+            x = jnp.tanh(x @ x * (1.0 / 256))
+        return x.sum() + jnp.sort(y)[::1024].sum()
+
+    _ready(work(x, y))
+    return lambda: work(x, y)
+
+
+# --------------------------------------------------------------------------------------
+# Workers (each runs in its own process)
+
+
+def worker_cell(spec: dict) -> dict:
+    """One table cell: first call, forward, value_and_grad, jacfwd, llvmpipe, peak RSS.
+
+    spec: effect, triangles, size, rounds, and optionally grad / jac / gl (default True:
+    whether to measure value_and_grad, jacfwd and the llvmpipe peer) and warmup.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    import jaxshade as js
+
+    size, n_tri, rounds = int(spec["size"]), int(spec["triangles"]), int(spec["rounds"])
+    res: dict[str, Any] = {"rss_start_mb": rss_mb()}
+    setup = effect_setup(spec["effect"])
+    mesh = setup.mesh_fn(standard_mesh(n_tri))
+    cam = standard_camera()
+    shader = setup.shader
+    params = {k: jnp.asarray(v) for k, v in setup.params.items()}
+
+    def render(p):
+        return js.render(shader, mesh, cam, (size, size), params=p, background=BACKGROUND)
+
+    res["first_call_s"] = clock(lambda: render(params))
+    fns: dict[str, Callable[[], Any]] = {"forward": lambda: render(params)}
+    if spec.get("grad", True):
+        target = _ready(render({k: jnp.asarray(v) for k, v in setup.target.items()}))
+
+        def loss(p):
+            return jnp.mean((render(p) - target) ** 2)
+
+        vg = jax.jit(jax.value_and_grad(loss))
+        res["vg_first_call_s"] = clock(lambda: vg(params))
+        res["grad_params"] = sorted(params)
+        fns["value_and_grad"] = lambda: vg(params)
+    if spec.get("jac", True):
+        x0 = jnp.asarray(setup.jac_x0)
+        jac = jax.jit(jax.jacfwd(lambda x: render(setup.jac_params(x))))
+        res["jacfwd_first_call_s"] = clock(lambda: jac(x0))
+        res["jacfwd_params"] = list(setup.jac_names)
+        fns["jacfwd"] = lambda: jac(x0)
+    res["rss_mb"] = rss_mb()  # jaxshade's peak, before OpenGL starts
+
+    gl = None
+    if spec.get("gl", True):
+        reason = gl_unavailable_reason()
+        if reason is None:
+            gl_peer = load_gl_peer()
+            assert gl_peer is not None
+            gl_mesh = standard_mesh(n_tri)
+            gl = gl_peer.GLLambert(
+                np.asarray(gl_mesh.positions), np.asarray(gl_mesh.normals),
+                np.asarray(gl_mesh.triangles), (size, size),
+            )  # fmt: skip
+            mvp = np.asarray(cam.world_to_clip())
+            fns["llvmpipe"] = lambda: gl.frame(mvp, LIGHT, DIFFUSE)
+        else:
+            res["gl_note"] = reason
+    fns["calibration"] = calibration_kernel()
+    samples = interleaved(fns, rounds, warmup=int(spec.get("warmup", 2)))
+    res["times"] = {k: summary(v) for k, v in samples.items()}
+    res["forward_over_calibration"] = paired_ratio(samples["forward"], samples["calibration"])
+    if "value_and_grad" in samples:
+        res["vg_over_forward"] = paired_ratio(samples["value_and_grad"], samples["forward"])
+    if "jacfwd" in samples:
+        res["jacfwd_over_forward"] = paired_ratio(samples["jacfwd"], samples["forward"])
+
+    mask = coverage_mask(shader, mesh, cam, size, params)
+    res["coverage"] = float(mask.mean())
+    if gl is not None:
+        res["jaxshade_over_llvmpipe"] = paired_ratio(samples["forward"], samples["llvmpipe"])
+        if spec["effect"] == "lambert":  # the peer renders the very same image
+            ref = gl.render(np.asarray(cam.world_to_clip()), LIGHT, DIFFUSE)
+            diff = np.abs(np.asarray(render(params))[..., :3] - ref[..., :3])
+            res["gl_mean_abs_diff"] = float(diff[_interior(mask)].mean())
+        gl.release()
+    return res
+
+
+def _interior(mask: np.ndarray) -> np.ndarray:
+    """Covered pixels whose 8 neighbours are covered too (silhouette pixels excluded)."""
+    m = np.pad(mask, 1, constant_values=False)
+    out = mask.copy()
+    h, w = mask.shape
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            out &= m[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+    return out
+
+
+def orbit_eyes(n: int) -> np.ndarray:
+    """(n, 3) eye directions on a tilted ring around the y axis."""
+    a = 2 * np.pi * np.arange(n) / n
+    d = np.stack([np.sin(a), 0.3 * np.ones(n), np.cos(a)], 1)
+    return (d / np.linalg.norm(d, axis=1, keepdims=True) * camera_distance()).astype(np.float32)
+
+
+def worker_batch(spec: dict) -> dict:
+    """8 cameras through one `jax.vmap` against 8 sequential `render` calls."""
+    import jax
+    import jax.numpy as jnp
+
+    import jaxshade as js
+
+    size, n_tri, rounds, n = (int(spec[k]) for k in ("size", "triangles", "rounds", "batch"))
+    mesh = standard_mesh(n_tri)
+    shader = lambert_shader()
+    eyes = orbit_eyes(n)
+    cams = [js.Camera.look_at(eye=tuple(e), fov_y=FOV_Y) for e in eyes]
+
+    def one(eye):
+        return js.render(shader, mesh, js.Camera.look_at(eye=eye, fov_y=FOV_Y), (size, size))
+
+    batched = jax.jit(jax.vmap(one))
+    eyes_j = jnp.asarray(eyes)
+    res: dict[str, Any] = {"batch": n}
+    res["sequential_first_call_s"] = clock(lambda: js.render(shader, mesh, cams[0], (size, size)))
+    res["vmap_first_call_s"] = clock(lambda: batched(eyes_j))
+    out = np.asarray(batched(eyes_j))
+    seq = [np.asarray(js.render(shader, mesh, c, (size, size))) for c in cams]
+    res["vmap_max_abs_diff"] = float(max(np.abs(out[i] - seq[i]).max() for i in range(n)))
+
+    fns = {
+        "vmap": lambda: batched(eyes_j),
+        "sequential": lambda: [js.render(shader, mesh, c, (size, size)) for c in cams],
+    }
+    samples = interleaved(fns, rounds)
+    res["times"] = {k: summary(v) for k, v in samples.items()}
+    res["sequential_over_vmap"] = paired_ratio(samples["sequential"], samples["vmap"])
+    res["rss_mb"] = rss_mb()
+    return res
+
+
+def worker_first_call(spec: dict) -> dict:
+    """The first `render` of a registered effect in a fresh process, at size x size."""
+    import jaxshade as js
+    from jaxshade import effects
+
+    size = int(spec["size"])
+    probe = effects.get(spec["effect"])  # a throwaway instance: its graph is built here
+    res: dict[str, Any] = {}
+    mesh = probe.prepare_mesh(standard_mesh(BATCH_TRIANGLES))
+    have = mesh.components()
+    if all(name in have for name, _, _ in probe.program.attributes):
+        cam, res["mesh"] = standard_camera(), f"icosphere ({BATCH_TRIANGLES} triangles)"
+    else:  # e.g. vertex-color needs colours the icosphere lacks
+        mesh = probe.prepare_mesh(probe.default_mesh())
+        cam, res["mesh"] = probe.default_camera(), f"default ({mesh.num_triangles} triangles)"
+    effect = effects.get(spec["effect"])  # a fresh instance: the first call builds its graph
+    kw = dict(effect.render_kwargs())
+    res["first_call_s"] = clock(lambda: js.render(effect, mesh, cam, (size, size), **kw))
+    res["second_call_s"] = clock(lambda: js.render(effect, mesh, cam, (size, size), **kw))
+    res["rss_mb"] = rss_mb()
+    return res
+
+
+# --------------------------------------------------------------------------------------
+# Adversarial scenes: clip-space (pos, tri) with a culling mode
+
+
+@dataclass
+class Scene:
+    """A raw rasterizer input: clip positions (V, 4) float32, triangles (T, 3) int32."""
+
+    name: str
+    pos: np.ndarray
+    tri: np.ndarray
+    culling: str
+    note: str
+    ambiguous_edges: bool = False  # near-plane intersections: allow 1/8-pixel edge cases
+
+
+def _window_to_clip(xw, yw, z_ndc, w, size) -> np.ndarray:
+    wi, hi = size
+    xn, yn = 2 * np.asarray(xw) / wi - 1, 1 - 2 * np.asarray(yw) / hi
+    return np.stack([xn * w, yn * w, z_ndc * w, w + 0 * xn], -1).astype(np.float32)
+
+
+def _snap_safe(rng, x) -> np.ndarray:
+    """Window coordinates moved to (k + u)/16, |u| <= 0.3: far from the snapping boundaries,
+    so float32 (jaxshade) and float64 (the reference) snap them alike."""
+    k = np.round(np.asarray(x, np.float64) * 16)
+    return (k + rng.uniform(-0.3, 0.3, k.shape)) / 16
+
+
+def _soup(rng, xy: np.ndarray, size) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3, 2) window vertices -> independent triangles with random z, w = 1."""
+    n = len(xy)
+    xy = xy.reshape(-1, 2)
+    z = rng.uniform(-0.9, 0.9, 3 * n)
+    pos = _window_to_clip(_snap_safe(rng, xy[:, 0]), _snap_safe(rng, xy[:, 1]), z, 1.0, size)
+    return pos, np.arange(3 * n, dtype=np.int32).reshape(n, 3)
+
+
+def scene_fullscreen(size: int, seed: int = 0) -> Scene:
+    """One triangle whose interior contains the whole screen."""
+    del seed
+    pos = np.array([[-1, -1, 0.2, 1], [3, -1, 0.2, 1], [-1, 3, 0.2, 1]], np.float32)
+    return Scene("fullscreen", pos, np.array([[0, 1, 2]], np.int32), "back", "1 triangle")
+
+
+def scene_subpixel(size: int, n: int | None = None, seed: int = 0) -> Scene:
+    """A random soup of sub-pixel triangles (every vertex within half a pixel of the
+    triangle's centre), random orientation and depth, culling none. At 512², 1M triangles;
+    at other sizes the same density (about 3.8 per pixel)."""
+    rng = np.random.default_rng(seed)
+    n = n if n is not None else round(1_000_000 * size * size / 512**2)
+    centre = rng.uniform(0, size, (n, 1, 2))
+    pos, tri = _soup(rng, centre + rng.uniform(-0.5, 0.5, (n, 3, 2)), (size, size))
+    return Scene("subpixel", pos, tri, "none", f"{n:,} sub-pixel triangles")
+
+
+def scene_one_tile(size: int, n: int | None = None, seed: int = 0) -> Scene:
+    """Many small triangles all inside one 4x4-pixel tile (tile-aligned, near the centre),
+    random orientation and depth, culling none. At 512², 100k triangles."""
+    rng = np.random.default_rng(seed)
+    n = n if n is not None else (100_000 if size >= 512 else 2_000)
+    x0 = (size // 2) // 4 * 4
+    xy = x0 + rng.uniform(0.05, 3.95, (n, 3, 2))
+    pos, tri = _soup(rng, xy, (size, size))
+    return Scene("one-tile", pos, tri, "none", f"{n:,} triangles in one 4x4 tile")
+
+
+def scene_near_wall(size: int, n_side: int | None = None, seed: int = 0) -> Scene:
+    """A close-up: the camera's near plane cuts through a bumpy wall.
+
+    An n_side x n_side grid (2 triangles per cell) facing the camera, whose vertices sit at
+    view depth near * (1 + 1.5 u), u uniform in [-1, 1]: half are in front of the near plane
+    and a sixth behind the eye (w < 0), so about 75% of the triangles cross the near plane
+    and are clipped. At 512², 200 x 200 cells (80k triangles).
+    """
+    import jaxshade as js
+
+    rng = np.random.default_rng(seed)
+    n_side = n_side if n_side is not None else (200 if size >= 512 else 10)
+    near = 0.1
+    cam = js.Camera.look_at(
+        eye=(0.0, 0.0, 0.0), target=(0.0, 0.0, -1.0), fov_y=60.0, near=near, far=10.0
+    )
+    g = np.linspace(-1.6 * near, 1.6 * near, n_side + 1)
+    gx, gy = np.meshgrid(g, g)
+    gz = -near * (1.0 + 1.5 * rng.uniform(-1.0, 1.0, gx.shape))
+    world = np.stack([gx.ravel(), gy.ravel(), gz.ravel(), np.ones(gx.size)], 1)
+    pos = (world @ np.asarray(cam.world_to_clip(), np.float64).T).astype(np.float32)
+    idx = np.arange((n_side + 1) ** 2).reshape(n_side + 1, n_side + 1)
+    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()  # row j (y increasing), columns i, i+1
+    c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    tri = np.concatenate([np.stack([a, b, d], 1), np.stack([a, d, c], 1)]).astype(np.int32)
+    d_near = pos[:, 2] + pos[:, 3]  # >= 0 in front of the near plane
+    crossing = np.any(d_near[tri] < 0, 1) & np.any(d_near[tri] >= 0, 1)
+    note = f"{len(tri):,} triangles, {crossing.mean():.0%} cross the near plane"
+    return Scene("near-wall", pos, tri, "none", note, ambiguous_edges=True)
+
+
+ADVERSARIAL: dict[str, Callable[..., Scene]] = {
+    "fullscreen": scene_fullscreen,
+    "subpixel": scene_subpixel,
+    "one-tile": scene_one_tile,
+    "near-wall": scene_near_wall,
+}
+
+
+def check_scene(scene: Scene, size: int) -> dict:
+    """Compare `rasterize` with the NumPy reference on `scene` at size x size.
+
+    tri_id must be equal except where the reference flags the outcome as ambiguous:
+    z-fighting (two candidate depths within 1e-5) and, for scenes with near-plane
+    intersections, pixel centres within 1/8 pixel of an edge. Also counts the distinct
+    visible triangle ids on both sides and the triangles the reference draws at all.
+    """
+    import jax
+
+    import jaxshade as js
+
+    ref = load_reference()
+    if ref is None:
+        return {"scene": scene.name, "skipped": "tests/reference.py not found"}
+    raster = jax.jit(lambda p, t: js.rasterize(p, t, (size, size), culling=scene.culling).tri_id)
+    got = np.asarray(raster(scene.pos, scene.tri))
+    want = ref.rasterize_ref(scene.pos, scene.tri, (size, size), scene.culling).tri_id
+    allowed = ref.zfight_mask(scene.pos, scene.tri, (size, size), scene.culling)
+    if scene.ambiguous_edges:
+        allowed = allowed | ref.edge_mask(scene.pos, scene.tri, (size, size), scene.culling)
+    differ = got != want
+    drawn = {int(f[0]) for f in ref.fragments(scene.pos, scene.tri, (size, size), scene.culling)}
+    ids_got = set(np.unique(got[got >= 0]).tolist())
+    ids_want = set(np.unique(want[want >= 0]).tolist())
+    solid = ~allowed
+    missing = set(np.unique(want[solid & (want >= 0)]).tolist()) - ids_got
+    return {
+        "scene": scene.name,
+        "size": size,
+        "note": scene.note,
+        "triangles": len(scene.tri),
+        "mismatch": int((differ & ~allowed).sum()),
+        "ambiguous_differ": int((differ & allowed).sum()),
+        "ambiguous": int(allowed.sum()),
+        "ids_jaxshade": len(ids_got),
+        "ids_reference": len(ids_want),
+        "ids_missing": len(missing),
+        "drawn_reference": len(drawn),
+        "ok": bool(not (differ & ~allowed).any() and not missing),
+    }
+
+
+def worker_adversarial_check(spec: dict) -> dict:
+    """All adversarial correctness checks at a small size, in one process."""
+    size = int(spec["size"])
+    out = []
+    for name in spec.get("scenes", list(ADVERSARIAL)):
+        t0 = time.perf_counter()
+        row = check_scene(ADVERSARIAL[name](size), size)
+        row["seconds"] = time.perf_counter() - t0
+        out.append(row)
+    return {"checks": out}
+
+
+def worker_adversarial_time(spec: dict) -> dict:
+    """Time one adversarial scene's rasterization at size², beside the standard scene's."""
+    import jax
+    import jax.numpy as jnp
+
+    import jaxshade as js
+
+    size, rounds = int(spec["size"]), int(spec["rounds"])
+    scene = ADVERSARIAL[spec["scene"]](size)
+    std_mesh, cam = standard_mesh(BATCH_TRIANGLES), standard_camera()
+    vertex_stage = jax.jit(lambda: js.evaluate_vertices(lambert_shader(), std_mesh, cam))
+    std_pos = vertex_stage()["position"]
+    std_tri = jnp.asarray(std_mesh.triangles)
+    pos, tri = jnp.asarray(scene.pos), jnp.asarray(scene.tri)
+
+    def raster(culling):
+        return jax.jit(lambda p, t: js.rasterize(p, t, (size, size), culling=culling).tri_id)
+
+    f_scene, f_std = raster(scene.culling), raster("back")
+    res: dict[str, Any] = {"scene": scene.name, "size": size, "note": scene.note}
+    res["triangles"] = len(scene.tri)
+    res["first_call_s"] = clock(lambda: f_scene(pos, tri))
+    ids = np.asarray(f_scene(pos, tri))
+    res["coverage"] = float((ids >= 0).mean())
+    res["ids_visible"] = int(len(np.unique(ids[ids >= 0])))
+    clock(lambda: f_std(std_pos, std_tri))
+    samples = interleaved(
+        {"scene": lambda: f_scene(pos, tri), "standard": lambda: f_std(std_pos, std_tri)},
+        rounds,
+        warmup=1,
+    )
+    res["times"] = {k: summary(v) for k, v in samples.items()}
+    res["over_standard"] = paired_ratio(samples["scene"], samples["standard"])
+    res["rss_mb"] = rss_mb()
+    return res
+
+
+WORKERS: dict[str, Callable[[dict], dict]] = {
+    "cell": worker_cell,
+    "batch": worker_batch,
+    "first-call": worker_first_call,
+    "adversarial-check": worker_adversarial_check,
+    "adversarial-time": worker_adversarial_time,
+}
+
+
+def _worker_main(argv: Sequence[str]) -> int:
+    p = argparse.ArgumentParser(prog="python -m jaxshade._bench")
+    p.add_argument("--worker", required=True, choices=sorted(WORKERS))
+    p.add_argument("--spec", required=True, help="JSON")
+    p.add_argument("--result", required=True, help="where to write the JSON result")
+    args = p.parse_args(argv)
+    import jax
+
+    jax.config.update("jax_enable_compilation_cache", False)  # first calls compile for real
+    try:
+        res = WORKERS[args.worker](json.loads(args.spec))
+    except Exception as exc:
+        res = {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
+    with open(args.result, "w") as f:
+        json.dump(res, f)
+    return 0
+
+
+def run_job(kind: str, spec: dict, timeout: float = CELL_TIMEOUT_S) -> dict:
+    """Run one worker in a fresh Python process and return its JSON result.
+
+    Failures (a crash, a timeout, an exception in the worker) come back as {"error": ...}.
+    """
+    env = dict(os.environ)
+    env.setdefault("JAX_PLATFORMS", "cpu")
+    env["JAX_ENABLE_COMPILATION_CACHE"] = "false"
+    env["PYTHONPATH"] = os.pathsep.join(
+        [_repo_root()] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+    )
+    fd, path = tempfile.mkstemp(prefix="jaxshade-bench-", suffix=".json")
+    os.close(fd)
+    cmd = [sys.executable, "-m", "jaxshade._bench", "--worker", kind, "--spec", json.dumps(spec)]
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(
+            cmd + ["--result", path], env=env, capture_output=True, text=True, timeout=timeout
+        )
+        with open(path) as f:
+            text = f.read()
+        if proc.returncode != 0 or not text:
+            tail = (proc.stderr or proc.stdout).strip().splitlines()[-3:]
+            return {"error": f"worker exited with status {proc.returncode}: {' | '.join(tail)}"}
+        res = json.loads(text)
+    except subprocess.TimeoutExpired:
+        res = {"error": f"timed out after {timeout:.0f} s"}
+    finally:
+        os.unlink(path)
+    res["process_s"] = time.perf_counter() - t0
+    return res
+
+
+# --------------------------------------------------------------------------------------
+# Planning and analysis
+
+
+@dataclass
+class Job:
+    """One subprocess of the run."""
+
+    kind: str
+    spec: dict
+    label: str
+
+
+def parse_sizes(sizes: str | Iterable[int] | None, quick: bool) -> tuple[int, ...]:
+    """`--sizes 256,512` (or a list of ints) -> sorted sizes; None -> the mode's defaults."""
+    if sizes is None:
+        return QUICK_SIZES if quick else FULL_SIZES
+    items = sizes.split(",") if isinstance(sizes, str) else list(sizes)
+    try:
+        out = sorted({int(str(s).strip()) for s in items if str(s).strip()})
+    except ValueError:
+        raise ValueError(f"--sizes must be comma-separated integers, got {sizes!r}") from None
+    if not out or any(s < 8 or s > 4096 for s in out):
+        raise ValueError(f"--sizes must be between 8 and 4096, got {sizes!r}")
+    return tuple(out)
+
+
+def plan(quick: bool, sizes: tuple[int, ...], with_cel: bool) -> list[Job]:
+    """The jobs of a run, in order.
+
+    Full: every (effect, triangles, size) cell with all metrics, the batch row, the first
+    call of every other registered effect, the adversarial checks and timings. Quick
+    (under 2 minutes): Lambert at 1,280 and 20,480 triangles and the requested sizes (up
+    to 512²), with value_and_grad and jacfwd only in the largest of these cells (their
+    compiles dominate the run); one cel-shading cell (20k, 512²: first call, forward,
+    value_and_grad); the adversarial checks at 32x32.
+    """
+    rounds = QUICK_ROUNDS if quick else ROUNDS
+    tris = QUICK_TRIANGLES if quick else FULL_TRIANGLES
+    jobs: list[Job] = []
+    warmup = 1 if quick else 2
+    effects = ["lambert"] + (["cel-shading"] if with_cel and not quick else [])
+    for effect in effects:
+        for n in tris:
+            for s in sizes:
+                spec = {"effect": effect, "triangles": n, "size": s, "rounds": rounds}
+                spec["warmup"] = warmup
+                if quick and (n, s) != (max(tris), max(sizes)):
+                    spec.update(grad=False, jac=False)
+                jobs.append(Job("cell", spec, f"{effect} {n} {s}²"))
+    if with_cel and quick:  # one cel cell: 20k at 512² (or the largest size)
+        s = 512 if 512 in sizes else max(sizes)
+        spec = {"effect": "cel-shading", "triangles": 20480, "size": s, "rounds": rounds}
+        spec.update(warmup=warmup, jac=False)
+        jobs.append(Job("cell", spec, f"cel-shading 20480 {s}²"))
+    jobs.append(Job("adversarial-check", {"size": CHECK_SIZE}, f"adversarial checks {CHECK_SIZE}²"))
+    if quick:
+        return jobs
+    bsize = BATCH_SIZE if BATCH_SIZE in sizes else max(sizes)
+    spec = {"size": bsize, "triangles": BATCH_TRIANGLES, "rounds": rounds, "batch": BATCH}
+    jobs.append(Job("batch", spec, f"batch {BATCH} x {bsize}²"))
+    if with_cel:
+        from jaxshade import effects as fx
+
+        for name in fx.names():
+            if name != "cel-shading":
+                jobs.append(Job("first-call", {"effect": name, "size": bsize}, f"first {name}"))
+    asize = ADVERSARIAL_SIZE if ADVERSARIAL_SIZE in sizes else max(sizes)
+    for name in ADVERSARIAL:
+        spec = {"scene": name, "size": asize, "rounds": rounds}
+        jobs.append(Job("adversarial-time", spec, f"adversarial {name} {asize}²"))
+    return jobs
+
+
+def _cells(results: dict) -> list[dict]:
+    return [c for c in results.get("cells", []) if "error" not in c]
+
+
+def _fwd(cell: dict) -> float:
+    return cell["times"]["forward"]["median"]
+
+
+def _fwd_calibrated(cell: dict) -> float:
+    return cell.get("forward_over_calibration", _fwd(cell))
+
+
+def linearity(results: dict) -> list[dict]:
+    """Cost growth from the forward column: per triangle doubling and per 4x pixels.
+
+    `ratio` is the step of the table (raw medians, taken in different processes), and
+    `calibrated` the same step from the forward times divided, round by round, by the
+    calibration kernel's (which cancels most of the machine's load changes between
+    cells); `per_step` converts the calibrated step to one doubling of T (or 4x P):
+    step ** (log 2 / log(T2 / T1)).
+    """
+    rows = []
+    cells = _cells(results)
+    index = {(c["effect"], c["triangles"], c["size"]): c for c in cells}
+
+    def row(effect, kind, fixed, x1, x2, a, b, unit_growth, limit):
+        step, cal = _fwd(b) / _fwd(a), _fwd_calibrated(b) / _fwd_calibrated(a)
+        per = cal ** (math.log(unit_growth) / math.log(x2 / x1))
+        return {"effect": effect, "kind": kind, "fixed": fixed, "from": x1, "to": x2,
+                "ratio": step, "calibrated": cal, "per_step": per, "limit": limit}  # fmt: skip
+
+    for effect in sorted({c["effect"] for c in cells}):
+        sizes = sorted({c["size"] for c in cells if c["effect"] == effect})
+        tris = sorted({c["triangles"] for c in cells if c["effect"] == effect})
+        for s in sizes:
+            for t1, t2 in zip(tris, tris[1:], strict=False):
+                a, b = index.get((effect, t1, s)), index.get((effect, t2, s))
+                if a and b:
+                    rows.append(row(effect, "triangles", f"{s}²", t1, t2, a, b, 2.0, 2.0))
+        for t in tris:
+            for s1, s2 in zip(sizes, sizes[1:], strict=False):
+                a, b = index.get((effect, t, s1)), index.get((effect, t, s2))
+                if a and b:
+                    rows.append(row(effect, "pixels", f"{t} tris", s1**2, s2**2, a, b, 4.0, 4.0))
+    return rows
+
+
+def _status(value: float | None, limit: float) -> str:
+    if value is None or not math.isfinite(value):
+        return "not measured"
+    return "PASS" if value <= limit else "MISS"
+
+
+def targets(results: dict) -> list[dict]:
+    """The issue's targets with the measured values and PASS / MISS / not measured."""
+    cells = _cells(results)
+    index = {(c["effect"], c["triangles"], c["size"]): c for c in cells}
+    rows = []
+
+    def add(name, limit_text, value, limit, where=""):
+        rows.append(
+            {"target": name, "limit": limit_text, "value": value, "where": where,
+             "status": _status(value, limit)}
+        )  # fmt: skip
+
+    for n, s in ((20480, 512), (81920, 1024)):
+        c = index.get(("lambert", n, s))
+        v = c.get("jaxshade_over_llvmpipe") if c else None
+        add(f"forward Lambert / llvmpipe at {n // 1000}k, {s}²", "<= 2x", v, TARGET_GL_RATIO)
+    for key, name, limit in (
+        ("vg_over_forward", "value_and_grad / forward", TARGET_VG_RATIO),
+        ("jacfwd_over_forward", "jacfwd (3 params) / forward", TARGET_JAC_RATIO),
+    ):
+        worst = max((c for c in cells if key in c), key=lambda c: c[key], default=None)
+        v = worst[key] if worst else None
+        where = f"worst: {worst['effect']} {worst['triangles']} {worst['size']}²" if worst else ""
+        add(name, f"<= {limit:g}x", v, limit, where)
+    firsts = [
+        (f"{c['effect']} (20k)", c["first_call_s"])
+        for c in cells
+        if c["size"] == 512 and c["triangles"] == 20480
+    ]
+    firsts += [
+        (f"{f['effect']} ({f.get('mesh', '')})", f["first_call_s"])
+        for f in results.get("first_calls", [])
+        if "error" not in f and f.get("size") == 512
+    ]
+    if firsts:
+        name, v = max(firsts, key=lambda x: x[1])
+        add("first call, every effect, 512²", "<= 3 s", v, TARGET_FIRST_CALL_S, f"worst: {name}")
+    else:
+        add("first call, every effect, 512²", "<= 3 s", None, TARGET_FIRST_CALL_S)
+    big = [c for c in cells if c["triangles"] == 81920 and c["size"] == 1024]
+    v = max((c["rss_mb"] for c in big), default=None)
+    add("peak RSS at 80k, 1024², with gradients", "<= 2 GB", v, TARGET_RSS_MB, "MiB")
+    lin = linearity(results)
+    for kind, limit, label in (
+        ("triangles", 2.0, "time(2T) / time(T), fixed resolution"),
+        ("pixels", 4.0, "time(4P) / time(P), fixed triangles"),
+    ):
+        rs = [r for r in lin if r["kind"] == kind]
+        worst = max(rs, key=lambda r: r["per_step"], default=None)
+        v = worst["per_step"] if worst else None
+        where = (
+            f"worst: {worst['effect']} {_lin_rows({'linearity': [worst]})[0][3]} "
+            f"at {worst['fixed']}"
+            if worst
+            else ""
+        )
+        add(label, f"<= {limit:g} (+10% noise margin)", v, limit * LINEARITY_SLACK, where)
+    return rows
+
+
+# --------------------------------------------------------------------------------------
+# Machine description and output
+
+
+def machine_info() -> dict:
+    """CPU model, cores, RAM, OS, Python, jax versions, GL renderer, load average."""
+    info: dict[str, Any] = {}
+    try:
+        with open("/proc/cpuinfo") as f:
+            models = [ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")]
+        info["cpu"] = models[0] if models else platform.processor()
+    except OSError:
+        info["cpu"] = platform.processor() or platform.machine()
+    info["cores"] = os.cpu_count()
+    try:
+        with open("/proc/meminfo") as f:
+            kb = next(int(ln.split()[1]) for ln in f if ln.startswith("MemTotal"))
+        info["ram_gb"] = round(kb / 2**20, 1)
+    except (OSError, StopIteration):
+        info["ram_gb"] = None
+    pretty = None
+    try:
+        with open("/etc/os-release") as f:
+            for ln in f:
+                if ln.startswith("PRETTY_NAME="):
+                    pretty = ln.split("=", 1)[1].strip().strip('"')
+    except OSError:
+        pass
+    info["os"] = f"{pretty} ({platform.platform()})" if pretty else platform.platform()
+    info["python"] = platform.python_version()
+    try:
+        import jax
+        import jaxlib
+
+        info["jax"] = jax.__version__
+        info["jaxlib"] = jaxlib.__version__
+        info["jax_backend"] = jax.default_backend()
+    except Exception as exc:  # pragma: no cover - jax is a dependency
+        info["jax"] = f"unavailable ({exc})"
+    reason = gl_unavailable_reason()
+    if reason is None:
+        gl = load_gl_peer()
+        assert gl is not None
+        gi = gl.gl_info() or {}
+        info["gl"] = f"{gi.get('renderer')} / {gi.get('version')} ({gi.get('backend')})"
+    else:
+        info["gl"] = f"unavailable: {reason}"
+    try:
+        info["load_average"] = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        info["load_average"] = None
+    return info
+
+
+def _ms(x: float | None) -> str:
+    return "-" if x is None else f"{1000 * x:.1f}"
+
+
+def _x(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
+def _med(cell: dict, key: str) -> float | None:
+    t = cell.get("times", {}).get(key)
+    return t["median"] if t else None
+
+
+TABLE_HEADER = (
+    "effect", "tris", "size", "cover", "first s", "fwd ms", "GL ms", "js/GL",
+    "vg ms", "vg/fwd", "jac ms", "jac/fwd", "RSS MB",
+)  # fmt: skip
+
+
+def table_rows(results: dict) -> list[list[str]]:
+    """The main table as strings, one list per cell."""
+    rows = []
+    for c in results.get("cells", []):
+        head = [c["effect"], str(c["triangles"]), f"{c['size']}²"]
+        if "error" in c:
+            rows.append(head + [f"error: {c['error']}"] + [""] * (len(TABLE_HEADER) - 4))
+            continue
+        ratio = c.get("jaxshade_over_llvmpipe")
+        rows.append(
+            head + [
+                f"{c['coverage']:.0%}", f"{c['first_call_s']:.2f}",
+                _ms(_med(c, "forward")), _ms(_med(c, "llvmpipe")),
+                _x(ratio) + ("*" if ratio is not None and c["effect"] != "lambert" else ""),
+                _ms(_med(c, "value_and_grad")), _x(c.get("vg_over_forward")),
+                _ms(_med(c, "jacfwd")), _x(c.get("jacfwd_over_forward")), f"{c['rss_mb']:.0f}",
+            ]
+        )  # fmt: skip
+    return rows
+
+
+def _text_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    widths = [max(len(str(x)) for x in col) for col in zip(header, *rows, strict=False)]
+    lines = ["  ".join(str(h).rjust(w) for h, w in zip(header, widths, strict=False))]
+    lines.append("  ".join("-" * w for w in widths))
+    for r in rows:
+        lines.append("  ".join(str(x).rjust(w) for x, w in zip(r, widths, strict=False)))
+    return "\n".join(lines)
+
+
+def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(x) for x in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _batch_rows(results: dict) -> list[list[str]]:
+    b = results.get("batch")
+    if not b:
+        return []
+    if "error" in b:
+        return [["error: " + b["error"], "", "", "", "", ""]]
+    n = b["batch"]
+    vm, sq = _med(b, "vmap"), _med(b, "sequential")
+    return [
+        [
+            f"{n} cameras, {b['triangles']} tris, {b['size']}²",
+            _ms(vm), _ms(sq), _x(b["sequential_over_vmap"]),
+            f"{b['vmap_first_call_s']:.2f}", f"{b['rss_mb']:.0f}",
+        ]
+    ]  # fmt: skip
+
+
+BATCH_HEADER = ("batch", "vmap ms", "sequential ms", "seq/vmap", "vmap first s", "RSS MB")
+
+
+def _check_rows(results: dict) -> list[list[str]]:
+    rows = []
+    for r in results.get("adversarial_checks", []):
+        if "skipped" in r or "error" in r:
+            rows.append([r.get("scene", "?"), r.get("skipped", r.get("error", ""))] + [""] * 5)
+            continue
+        rows.append(
+            [r["scene"], r["note"], f"{r['size']}²", f"{r['mismatch']}",
+             f"{r['ambiguous_differ']} / {r['ambiguous']}",
+             f"{r['ids_jaxshade']} / {r['ids_reference']} (drawn {r['drawn_reference']})",
+             "ok" if r["ok"] else "FAIL"]
+        )  # fmt: skip
+    return rows
+
+
+CHECK_HEADER = (
+    "scene", "at small size", "size", "mismatches", "ambiguous differ / flagged",
+    "distinct ids js / ref", "verdict",
+)  # fmt: skip
+
+
+def _adv_rows(results: dict) -> list[list[str]]:
+    rows = []
+    for r in results.get("adversarial_times", []):
+        if "error" in r:
+            rows.append([r.get("scene", "?"), "error: " + r["error"], "", "", "", "", ""])
+            continue
+        med = _med(r, "scene")
+        per = 1e9 * med / r["triangles"] if med else None
+        rows.append(
+            [r["scene"], r["note"], f"{r['size']}²", f"{r['first_call_s']:.2f}", _ms(med),
+             f"{per:.0f}" if per is not None else "-", _x(r["over_standard"])]
+        )  # fmt: skip
+    return rows
+
+
+ADV_HEADER = (
+    "scene", "what", "size", "first s", "raster ms", "ns / tri", "x standard 20k raster",
+)  # fmt: skip
+
+
+def _first_rows(results: dict) -> list[list[str]]:
+    rows = []
+    for f in results.get("first_calls", []):
+        if "error" in f:
+            rows.append([f.get("effect", "?"), "error: " + f["error"], "", ""])
+        else:
+            rows.append(
+                [f["effect"], f["mesh"], f"{f['first_call_s']:.2f}", _ms(f["second_call_s"])]
+            )
+    return rows
+
+
+FIRST_HEADER = ("effect", "mesh", "first call s", "second call ms")
+
+
+def _lin_rows(results: dict) -> list[list[str]]:
+    def span(r):
+        if r["kind"] == "pixels":
+            return f"{math.isqrt(r['from'])}² -> {math.isqrt(r['to'])}²"
+        return f"{r['from']} -> {r['to']}"
+
+    return [
+        [r["effect"], r["kind"], r["fixed"], span(r), _x(r["ratio"]), _x(r["calibrated"]),
+         _x(r["per_step"]) + (" /2T" if r["kind"] == "triangles" else " /4P")]
+        for r in results.get("linearity", [])
+    ]  # fmt: skip
+
+
+LIN_HEADER = ("effect", "grows", "at", "step", "raw ratio", "calibrated", "per 2T or 4P")
+
+
+def _target_rows(results: dict) -> list[list[str]]:
+    out = []
+    for t in results.get("targets", []):
+        v = t["value"]
+        if v is None:
+            text = "-"
+        elif "RSS" in t["target"]:
+            text = f"{v:.0f} MiB"
+        elif "first call" in t["target"]:
+            text = f"{v:.2f} s"
+        else:
+            text = f"{v:.2f}"
+        out.append([t["target"], t["limit"], text, t["where"], t["status"]])
+    return out
+
+
+TARGET_HEADER = ("target", "limit", "measured", "where", "status")
+
+
+def format_report(results: dict) -> str:
+    """The printed report: every table as aligned text."""
+    parts = [_text_table(TABLE_HEADER, table_rows(results))]
+    notes = results.get("notes", [])
+    for title, header, rows in (
+        ("Batch", BATCH_HEADER, _batch_rows(results)),
+        ("First call of every effect", FIRST_HEADER, _first_rows(results)),
+        ("Linearity (forward)", LIN_HEADER, _lin_rows(results)),
+        ("Adversarial correctness (vs tests/reference.py)", CHECK_HEADER, _check_rows(results)),
+        ("Adversarial timing", ADV_HEADER, _adv_rows(results)),
+        ("Targets", TARGET_HEADER, _target_rows(results)),
+    ):
+        if rows:
+            parts.append(f"{title}\n" + _text_table(header, rows))
+    if notes:
+        parts.append("Notes\n" + "\n".join(f"- {n}" for n in notes))
+    return "\n\n".join(parts)
+
+
+def write_markdown(results: dict, path: str) -> None:
+    """Write BENCHMARKS.md: machine, date, tables with ratios, targets, adversarial rows."""
+    m = results.get("machine", {})
+    mode = "quick (`--quick`)" if results.get("quick") else "full"
+    lines = [
+        "# jaxshade benchmarks",
+        "",
+        f"Generated by `python benchmarks/run.py` ({mode}) on {results.get('date', '?')}, "
+        f"in {results.get('wall_s', 0):.0f} s.",
+        "",
+        "## Machine",
+        "",
+        f"- CPU: {m.get('cpu')} ({m.get('cores')} cores)",
+        f"- RAM: {m.get('ram_gb')} GB",
+        f"- OS: {m.get('os')}",
+        f"- Python {m.get('python')}, jax {m.get('jax')} (jaxlib {m.get('jaxlib')}, "
+        f"backend {m.get('jax_backend')})",
+        f"- OpenGL peer: {m.get('gl')}",
+        f"- Load average at start / end: {m.get('load_average')} / "
+        f"{results.get('load_average_end')}",
+        "",
+        "## How it was measured",
+        "",
+        "Standard scene: an icosphere (1,280 / 20,480 / 81,920 triangles) seen from "
+        f"{camera_distance():.3f} units with a {FOV_Y:g}° field of view, so that it covers "
+        f"about {COVERAGE:.0%} of the square viewport (`cover`: measured by `rasterize`). "
+        "Every cell runs in a fresh process: `first s` is the first `render` call there "
+        "(graph build + trace + XLA compile + one frame: a real cold compile, persistent "
+        "compilation cache off). After warm-up, the forward frame, `value_and_grad` of an "
+        "image MSE with respect to all parameters, `jacfwd` with respect to 3 parameters and "
+        "the llvmpipe frame (same mesh, camera, Lambert in GLSL; draw + `fbo.read` of the "
+        f"float32 RGBA buffer) are timed in {results.get('rounds')} interleaved rounds; "
+        "times are medians, ratios are medians of per-round ratios. `RSS MB` is the peak "
+        "RSS of the cell's process after the jaxshade work (before OpenGL starts).",
+        "",
+        "## Results",
+        "",
+        _md_table(TABLE_HEADER, table_rows(results)),
+        "",
+        "`*`: cel-shading against the llvmpipe **Lambert** frame of the same mesh, camera and "
+        "size (the GL peer implements Lambert only).",
+    ]
+    for title, header, rows in (
+        ("Batch (jax.vmap over cameras vs sequential calls)", BATCH_HEADER, _batch_rows(results)),
+        ("First call of every effect (fresh process each)", FIRST_HEADER, _first_rows(results)),
+        ("Linearity (forward times)", LIN_HEADER, _lin_rows(results)),
+        ("Targets", TARGET_HEADER, _target_rows(results)),
+        ("Adversarial scenes: correctness against tests/reference.py", CHECK_HEADER,
+         _check_rows(results)),
+        ("Adversarial scenes: rasterization time", ADV_HEADER, _adv_rows(results)),
+    ):  # fmt: skip
+        if rows:
+            lines += ["", f"## {title}", "", _md_table(header, rows)]
+    if results.get("adversarial_times"):
+        lines += [
+            "",
+            "Rasterization only (`jax.jit(rasterize)` on clip positions), median of "
+            f"{results.get('rounds')} rounds interleaved with the standard 20k scene's "
+            "rasterization at the same size; `x standard` is the median per-round ratio.",
+        ]
+    notes = results.get("notes", [])
+    if notes:
+        lines += ["", "## Notes", ""] + [f"- {n}" for n in notes]
+    text = "\n".join(lines) + "\n"
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+# --------------------------------------------------------------------------------------
+# Entry point
+
+
+def main(
+    quick: bool = False,
+    out: str | None = None,
+    sizes: str | Iterable[int] | None = None,
+    markdown: str | None = None,
+) -> int:
+    """Run the benchmark, print the tables, write the JSON (`out`) and markdown files.
+
+    Returns the process exit status (0; 2 for bad arguments).
+    """
+    from tqdm import tqdm
+
+    try:
+        size_list = parse_sizes(sizes, quick)
+    except ValueError as exc:
+        print(f"jaxshade bench: error: {exc}", file=sys.stderr)
+        return 2
+    t_start = time.perf_counter()
+    notes: list[str] = []
+    fx_reason = effects_available()
+    if fx_reason:
+        print(f"note: skipping the cel-shading cells: {fx_reason}")
+        notes.append(f"cel-shading skipped: {fx_reason}")
+    gl_reason = gl_unavailable_reason()
+    if gl_reason:
+        print(f"note: no OpenGL peer, llvmpipe columns left empty: {gl_reason}")
+        notes.append(f"OpenGL peer unavailable: {gl_reason}")
+    if load_reference() is None:
+        notes.append("tests/reference.py not found: adversarial correctness checks skipped")
+    results: dict[str, Any] = {
+        "date": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "quick": quick,
+        "sizes": list(size_list),
+        "rounds": QUICK_ROUNDS if quick else ROUNDS,
+        "machine": machine_info(),
+        "camera_distance": camera_distance(),
+        "cells": [],
+        "first_calls": [],
+        "adversarial_checks": [],
+        "adversarial_times": [],
+    }
+    jobs = plan(quick, size_list, fx_reason is None)
+    bar = tqdm(jobs, desc="bench", unit="job", file=sys.stderr)
+    for job in bar:
+        bar.set_postfix_str(job.label)
+        res = run_job(job.kind, job.spec)
+        if "error" in res:
+            tqdm.write(f"{job.label}: {res['error']}", file=sys.stderr)
+            notes.append(f"{job.label} failed: {res['error']}")
+        if job.kind == "cell":
+            results["cells"].append({**job.spec, **res})
+        elif job.kind == "batch":
+            results["batch"] = {**job.spec, **res}
+        elif job.kind == "first-call":
+            results["first_calls"].append({**job.spec, **res})
+        elif job.kind == "adversarial-check":
+            results["adversarial_checks"] = res.get("checks", [{"scene": "all", **res}])
+        else:
+            results["adversarial_times"].append({**job.spec, **res})
+    bar.close()
+    results["linearity"] = linearity(results)
+    results["targets"] = targets(results)
+    for c in _cells(results):
+        if "gl_mean_abs_diff" in c and c["gl_mean_abs_diff"] > 0.02:
+            notes.append(
+                f"lambert {c['triangles']} {c['size']}²: jaxshade and llvmpipe images differ "
+                f"by {c['gl_mean_abs_diff']:.3f} (mean abs, interior pixels)"
+            )
+    if quick:
+        notes.append(
+            "quick run: 80k triangles, 1024², most cel cells, the batch row, other effects' "
+            "first calls and the adversarial timings are not measured"
+        )
+    results["notes"] = notes
+    try:
+        results["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        results["load_average_end"] = None
+    results["wall_s"] = time.perf_counter() - t_start
+    print(format_report(results))
+    print(f"\n{len(jobs)} jobs in {results['wall_s']:.0f} s")
+    if out:
+        with open(out, "w") as f:
+            json.dump(results, f, indent=1)
+        print(f"wrote {out}")
+    if markdown:
+        write_markdown(results, markdown)
+        print(f"wrote {markdown}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_worker_main(sys.argv[1:]))
