@@ -73,7 +73,7 @@ def gl_context():
         else:
             errors = []
             for backend in ("egl", None):
-                kwargs = {"backend": backend} if backend else {}
+                kwargs: dict[str, Any] = {"backend": backend} if backend else {}
                 try:
                     _CTX = moderngl.create_standalone_context(require=330, **kwargs)
                     _CTX_BACKEND = backend or "default"

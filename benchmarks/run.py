@@ -12,7 +12,7 @@ import sys
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description="Run jaxshade's benchmarks (see benchmarks/README.md).")
     p.add_argument("--quick", action="store_true", help="reduced set, under 2 minutes")
     p.add_argument("--out", help="write the results as JSON here")
     p.add_argument("--markdown", help="write a BENCHMARKS.md here")

@@ -49,3 +49,19 @@ __all__ = [
     "rgb_triangle",
     "wireframe_weights",
 ]
+
+# Flag, sprites, particles and the multi-pass effects (each module registers its effects).
+from ._flag import Flag as Flag  # noqa: E402
+from ._portal import Portal as Portal  # noqa: E402
+from ._rtt import RenderToTexture as RenderToTexture  # noqa: E402
+from ._shadows import ShadowMapping as ShadowMapping  # noqa: E402
+from ._sprites import (  # noqa: E402
+    Explosion as Explosion,
+    Fog as Fog,
+    Particles as Particles,
+    Spritesheet as Spritesheet,
+)
+
+
+__all__ += ["Explosion", "Flag", "Fog", "Particles", "Portal", "RenderToTexture"]
+__all__ += ["ShadowMapping", "Spritesheet"]

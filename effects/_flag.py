@@ -28,7 +28,7 @@ import math
 
 import jaxshade as js
 
-from ._registry import Effect
+from ._registry import Effect, register
 
 
 __all__ = ["Flag"]
@@ -152,3 +152,6 @@ class Flag(Effect):
     def render_kwargs(self) -> dict:
         """A sky-blue background and time 0 s."""
         return {"background": (0.55, 0.72, 0.9, 1.0), "time": 0.0}
+
+
+register("flag", Flag)

@@ -26,7 +26,7 @@ import numpy as np
 import jaxshade as js
 from jaxshade._ops import canonical_name
 
-from ._registry import Effect
+from ._registry import Effect, register
 
 
 __all__ = [
@@ -66,12 +66,13 @@ def translation(offset, scale=1.0) -> jax.Array:
     return m.at[3, 3].set(1.0).at[:3, 3].set(jnp.asarray(offset, jnp.float32))
 
 
-def merge_meshes(parts: Sequence[tuple[js.Mesh, Any, Sequence[float]]]) -> js.Mesh:
+def merge_meshes(parts: Sequence[tuple[js.Mesh, Any, Sequence[float] | None]]) -> js.Mesh:
     """One mesh from `parts` = [(mesh, (4, 4) local-to-world matrix or None, rgb)].
 
     Positions and normals are transformed (JAX arrays, so a traced matrix animates the
-    part), each part gets the constant vertex colour `rgb` (component RGB) and keeps its
-    uvs (zeros where it has none). One mesh means one draw per pass for the whole scene.
+    part), each part gets the constant vertex colour `rgb` (component RGB; None keeps
+    the mesh's own colours) and keeps its uvs (zeros where it has none). One mesh means
+    one draw per pass for the whole scene.
     """
     pos, nrm, uvs, rgb, tri = [], [], [], [], []
     base = 0
@@ -84,7 +85,10 @@ def merge_meshes(parts: Sequence[tuple[js.Mesh, Any, Sequence[float]]]) -> js.Me
         nrm.append(n / jnp.linalg.norm(n, axis=1, keepdims=True))
         v = mesh.num_vertices
         uvs.append(np.zeros((v, 2), np.float32) if mesh.uvs is None else np.asarray(mesh.uvs))
-        rgb.append(np.tile(np.asarray(color, np.float32)[:3], (v, 1)))
+        if color is None:
+            rgb.append(np.asarray(mesh.component("RGB"), np.float32))
+        else:
+            rgb.append(np.tile(np.asarray(color, np.float32)[:3], (v, 1)))
         tri.append(np.asarray(mesh.triangles) + base)
         base += v
     return js.Mesh(
@@ -311,3 +315,6 @@ class RenderToTexture(TexturedShader, MultiPassEffect):
         cam = self.default_camera(aspect=size[0] / size[1])
         bg = self.render_kwargs()["background"]
         return js.render_passes(self.passes(mesh, cam, params, time), size, bg, time=time)
+
+
+register("render-to-texture", RenderToTexture)

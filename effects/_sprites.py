@@ -31,7 +31,7 @@ import numpy as np
 import jaxshade as js
 
 from . import _assets
-from ._registry import Effect
+from ._registry import Effect, register
 
 
 __all__ = [
@@ -227,7 +227,7 @@ class Spritesheet(_SheetMixin, Effect):
         cam = self.default_camera(aspect=size[0] / size[1])
         n = int(mesh.num_triangles) // 2
         draw = js.Pass(self, mesh, cam, params=p, blending=self.blending, depth_write=False,
-                       culling="none", max_layers=max(n, 1))  # fmt: skip
+                       culling="none", max_layers=max(n, 1), antialias=False)  # fmt: skip
         return js.render_passes([draw], size, kw["background"], kw["textures"], time=time)
 
 
@@ -298,8 +298,10 @@ def particle_centres(mesh: js.Mesh, time, lifetime):
 def sort_back_to_front(mesh: js.Mesh, camera: js.Camera, centres=None, transform=None):
     """The particle mesh with its quads reordered farthest first (by view depth).
 
-    `centres` (N, 3) are the particles' object-space centres (default: the ``offset``
-    attribute); `transform` the (4, 4) local-to-world matrix. The sort is `jnp.argsort`
+    `centres` (N, 3) are the object-space centres of particles 0..N-1 (default: the
+    ``offset`` attribute); `transform` the (4, 4) local-to-world matrix. The mesh's
+    triangles come in pairs, one pair a particle, in any order (particle k owns the
+    vertices 4k..4k+3, as `particle_mesh` builds them). The sort is `jnp.argsort`
     of the view-space z (the camera looks down -z, so the most negative is farthest),
     stable, so it works under `jax.jit` and `jax.vmap` (the triangle array becomes a JAX
     array). Only the triangle order (the submission order) changes.
@@ -310,8 +312,9 @@ def sort_back_to_front(mesh: js.Mesh, camera: js.Camera, centres=None, transform
     model = jnp.eye(4) if transform is None else jnp.asarray(transform, jnp.float32)
     view = camera.view_matrix() @ model
     z = centres @ view[2, :3] + view[2, 3]
-    order = jnp.argsort(z, stable=True)  # most negative (farthest) first
     tri = jnp.asarray(mesh.triangles).reshape(-1, 2, 3)
+    quad = tri[:, 0, 0] // 4  # the particle each triangle pair draws (4 vertices each)
+    order = jnp.argsort(z[quad], stable=True)  # most negative (farthest) first
     return mesh.replace(triangles=tri[order].reshape(-1, 3))
 
 
@@ -440,7 +443,8 @@ class ParticleEffect(_SheetMixin, Effect):
             mesh = sort_back_to_front(mesh, camera, particle_centres(mesh, time, lifetime))
         n = int(mesh.num_triangles) // 2
         return [js.Pass(self, mesh, camera, params=p, blending=self.blending,
-                        depth_write=False, culling="none", max_layers=max(n, 1))]  # fmt: skip
+                        depth_write=False, culling="none", max_layers=max(n, 1),
+                        antialias=False)]  # fmt: skip
 
     def render_scene(self, size, params=None, mesh=None, time=0.0):
         """All particles in one blended pass (a quad's two triangles never overlap, so a
@@ -481,8 +485,9 @@ class Particles(ParticleEffect):
         up = rng.uniform(0.9, 1.5, n)
         vel = np.stack([spread * np.cos(angle), up, spread * np.sin(angle)], 1)
         rgb = _hsv(rng.uniform(0, 1, n), rng.uniform(0.35, 0.8, n), np.ones(n))
+        start = np.stack([rng.normal(0, 0.08, n), np.full(n, -1.2), rng.normal(0, 0.08, n)], 1)
         return {
-            "offsets": np.stack([rng.normal(0, 0.08, n), np.full(n, -1.2), rng.normal(0, 0.08, n)], 1),
+            "offsets": start,
             "velocities": vel,
             "sizes": rng.uniform(0.45, 1.1, n),
             "frames": rng.integers(0, 12, n).astype(np.float32),
@@ -566,3 +571,9 @@ class Fog(ParticleEffect):
 
     def default_camera(self, aspect: float = 1.0) -> js.Camera:
         return js.Camera.look_at(eye=(0.0, 0.2, 4.5), target=(0.0, 0.1, -1.0), aspect=aspect)
+
+
+register("spritesheet", Spritesheet)
+register("particles", Particles)
+register("explosion", Explosion)
+register("fog", Fog)

@@ -11,7 +11,13 @@ See `fit.fit` for the arguments, `fit._fit` for the solvers and how renders are 
 """
 
 from ._cli import cli_main as cli_main
-from ._fit import SOLVERS as SOLVERS, FitResult as FitResult, downsample as downsample, fit as fit
+from ._fit import (
+    SOLVERS as SOLVERS,
+    FitResult as FitResult,
+    downsample as downsample,
+    fit as fit,
+    render_target as render_target,
+)
 from ._params import DEFAULT_INTEGER_BOUNDS as DEFAULT_INTEGER_BOUNDS
 from ._report import report_image as report_image
 
@@ -23,5 +29,6 @@ __all__ = [
     "cli_main",
     "downsample",
     "fit",
+    "render_target",
     "report_image",
 ]

@@ -1,1 +1,108 @@
-def cli_main(*a): raise NotImplementedError
+"""`jaxshade fit EFFECT TARGET.png --fit NAME[,NAME] ...`: the command line of `fit`.
+
+`jaxshade._cli` parses the arguments and calls `cli_main` with its own helpers (effect,
+size, parameter and mesh parsing), so names are checked and reported the same way as by
+`jaxshade render`. Exit status: 0 when the fit succeeded, 1 when it ran but did not
+succeed (see the printed status), 2 for a bad name or value (the message lists the
+valid ones).
+"""
+
+from __future__ import annotations
+
+import sys
+import time as _time
+from collections.abc import Callable
+from typing import Any
+
+from ._fit import SOLVERS, fit
+from ._params import canonical
+
+
+__all__ = ["cli_main"]
+
+
+def _fail(args, message: str) -> int:
+    print(f"jaxshade {getattr(args, 'command', 'fit') or 'fit'}: error: {message}", file=sys.stderr)
+    return 2
+
+
+def _format(value: Any) -> str:
+    if isinstance(value, tuple):
+        return "(" + ", ".join(f"{v:.6g}" for v in value) + ")"
+    return f"{value:.6g}" if isinstance(value, float) else str(value)
+
+
+def cli_main(
+    args,
+    get_effect: Callable[[str], Any],
+    parse_size: Callable[[str], tuple[int, int]],
+    parse_params: Callable[[Any, Any], dict],
+    get_mesh: Callable[[Any, Any], Any],
+) -> int:
+    """Run `jaxshade fit` for the parsed `args` and return the exit status.
+
+    **Arguments:**
+
+    - `args`: an argparse namespace with `effect`, `target`, `fit` (comma-separated
+      names), `init` (list of NAME=VALUE or None), `mesh`, `solver`, `max_steps`,
+      `report` (a PNG path or None), and optionally `supersample`.
+    - `get_effect(name)`, `parse_size(text)`, `parse_params(items, shader)`,
+      `get_mesh(spec, effect)`: the CLI's helpers; they raise its usage error (or
+      ValueError) with the valid names.
+
+    The camera is the effect's `default_camera` at the target's aspect ratio and the
+    render keywords its `render_kwargs()`. Prints the fitted values, the loss, the steps,
+    the renders, the time and the status.
+    """
+    del parse_size  # the size is the target's
+    from jaxshade import _cli as core_cli, load_image
+
+    usage_errors: tuple[type[BaseException], ...] = (ValueError, core_cli.UsageError)
+    try:
+        effect = get_effect(args.effect)
+        names = [canonical(n) for n in str(args.fit).split(",") if n.strip()]
+        valid = effect.parameters
+        unknown = [n for n in names if n not in valid]
+        if unknown or not names:
+            what = f"unknown parameter {unknown[0]!r}" if unknown else "--fit names nothing"
+            return _fail(args, f"{what}; valid parameters: {', '.join(sorted(valid))}")
+        if args.solver not in SOLVERS:
+            return _fail(
+                args, f"unknown solver {args.solver!r}; valid solvers: {', '.join(SOLVERS)}"
+            )
+        init = parse_params(args.init, effect)
+        mesh = get_mesh(args.mesh, effect)
+        try:
+            target = load_image(args.target)
+        except (OSError, ValueError) as e:
+            return _fail(args, f"cannot read the target {args.target!r}: {e}")
+        h, w = target.shape[:2]
+        camera = effect.default_camera(aspect=w / h)
+        t0 = _time.perf_counter()
+        res = fit(
+            effect,
+            mesh,
+            camera,
+            target,
+            params=names,
+            init=init,
+            solver=args.solver,
+            max_steps=int(args.max_steps),
+            report=args.report,
+            supersample=int(getattr(args, "supersample", 1) or 1),
+            progress=True,
+            **effect.render_kwargs(),
+        )
+        seconds = _time.perf_counter() - t0
+    except usage_errors as e:
+        return _fail(args, str(e))
+    for name, value in res.params.items():
+        print(f"{name} = {_format(value)}")
+    print(f"loss = {res.loss:.6g}")
+    print(f"steps = {res.steps}, renders = {res.renders}, time = {seconds:.2f} s")
+    if res.insensitive:
+        print(f"insensitive (kept at their start): {', '.join(res.insensitive)}")
+    print(f"status: {res.status}")
+    if args.report:
+        print(f"wrote {args.report}")
+    return 0 if res.success else 1

@@ -21,7 +21,7 @@ Jacobian counts as its forward plus k tangents), a reverse-mode gradient adds 1.
 Levenberg-Marquardt step costs 1 + k, a BFGS step 2, a Nelder-Mead step 2 (the
 reflection, then the expansion or contraction it leads to) plus k + 1 when it shrinks
 the simplex (its first step evaluates the k + 1 starting vertices). The start and end
-checks (a Jacobian each: 1 + k) and the integer scans (1 per candidate) count too;
+checks (a Jacobian each: 1 + k) and the integer scans (1 + k per candidate) count too;
 linear solves that reuse a Jacobian do not. k counts every component of z, frozen ones
 included (their tangents are computed, and are zero).
 """
@@ -47,14 +47,13 @@ from jaxshade._compile import Program
 from ._params import Packing, Transform, check_names, pack, resolve_bounds
 
 
-__all__ = ["SOLVERS", "FitResult", "downsample", "fit"]
+__all__ = ["SOLVERS", "FitResult", "downsample", "fit", "render_target"]
 
 SOLVERS = ("levenberg-marquardt", "bfgs", "nelder-mead")
 """The solver names `fit` accepts."""
 
 _RENDER_KWARGS = ("textures", "time", "transform", "culling", "antialias")
 _TAGS: frozenset = frozenset()
-_SCAN_CHUNK = 16  # integer candidates per vmap (the last chunk is padded: one compile)
 _MAX_CANDIDATES = 64  # above this many, an integer is scanned coarse to fine
 
 
@@ -71,6 +70,7 @@ class FitResult:
     - `history`: the loss after each step (index 0: the start). A coarse pyramid level
       logs the loss of its own (smaller) images.
     - `renders`: image evaluations, derivatives included (see the module docstring).
+    - `render_counts`: the cumulative `renders` at each `history` entry.
     - `status`: a readable sentence saying how the fit ended.
     - `insensitive`: fitted parameters whose derivative was exactly zero at every pixel
       at the start; they keep their start values and the solve goes on without them.
@@ -87,6 +87,7 @@ class FitResult:
     status: str
     insensitive: list[str] = field(default_factory=list)
     start: dict[str, Any] = field(default_factory=dict)
+    render_counts: list[int] = field(default_factory=list)
     seconds: float = 0.0
 
     def all_params(self) -> dict[str, Any]:
@@ -165,10 +166,18 @@ class _Problem(eqx.Module):
         out = []
         for v in data.views:
             img = js.render(
-                self.prog, mesh, v.camera, (w * s, h * s), p, data.textures, data.background,
-                time=v.time, transform=data.transform, culling=self.culling,
+                self.prog,
+                mesh,
+                v.camera,
+                (w * s, h * s),
+                p,
+                data.textures,
+                data.background,
+                time=v.time,
+                transform=data.transform,
+                culling=self.culling,
                 antialias=self.antialias,
-            )  # fmt: skip
+            )
             out.append(img if s == 1 else img.reshape(h, s, w, s, 4).mean(axis=(1, 3)))
         return out
 
@@ -197,7 +206,14 @@ class _LossFn(eqx.Module):
     problem: _Problem
 
     def __call__(self, z, data):
-        return self.problem.loss(z, data), None
+        return self.problem.loss(_vector(z), data), None
+
+
+def _vector(y) -> jax.Array:
+    """z as one (k,) array. Nelder-Mead is given z as a tuple of k scalars: optimistix
+    0.1.0 builds a degenerate starting simplex for a vector leaf (it perturbs rows 0 and
+    1 of the (k + 1, k) simplex instead of its diagonal), but a correct one for scalars."""
+    return jnp.stack(y) if isinstance(y, tuple | list) else y
 
 
 # --------------------------------------------------------------------------------------
@@ -210,17 +226,6 @@ def _jacobian(problem: _Problem, z, data):
     f = lambda zz: (problem.residuals(zz, data),) * 2
     jac, r = jax.jacfwd(f, has_aux=True)(z)
     return jnp.sum(r * r), jac
-
-
-@eqx.filter_jit
-def _scan_losses(problem: _Problem, z, data, index: int, size: int, values):
-    """Loss (m,) with components index:index+size of z frozen at each of `values` (m,)."""
-    sl = slice(index, index + size)
-
-    def one(v):
-        return problem.loss(z, eqx.tree_at(lambda d: d.tf, data, data.tf.freeze(sl, v)))
-
-    return jax.vmap(one)(values)
 
 
 @eqx.filter_jit
@@ -240,7 +245,8 @@ def _solver_step(solver, fn, y, data, dynamic, static):
 def _solver_terminate(solver, fn, y, data, dynamic, static):
     state = eqx.combine(dynamic, static)
     done, result = solver.terminate(fn, y, data, {}, state, _TAGS)
-    result = optx.RESULTS.where(jnp.all(jnp.isfinite(y)), result, optx.RESULTS.nonfinite)
+    finite = jnp.all(jnp.isfinite(_vector(y)))
+    result = optx.RESULTS.where(finite, result, optx.RESULTS.nonfinite)
     return done, result
 
 
@@ -262,7 +268,8 @@ def _trial_finite(state) -> jax.Array:
     trial = getattr(state, "y_eval", None)
     if trial is None:
         trial = getattr(state, "simplex", None)
-    return jnp.all(jnp.isfinite(trial)) if trial is not None else jnp.array(True)
+    leaves = jax.tree_util.tree_leaves(trial)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves])) if leaves else True
 
 
 def _make_solver(name: str, rtol: float, atol: float):
@@ -295,9 +302,7 @@ def _shrinks(dynamic) -> int:
 def _program_of(shader) -> Program:
     prog = shader if isinstance(shader, Program) else getattr(shader, "program", None)
     if not isinstance(prog, Program):
-        raise TypeError(
-            f"`shader` must be a jaxshade.Shader instance, got {type(shader).__name__}"
-        )
+        raise TypeError(f"`shader` must be a jaxshade.Shader instance, got {type(shader).__name__}")
     return prog
 
 
@@ -391,8 +396,11 @@ def _check_options(solver, integer_search, supersample, pyramid, max_steps, kwar
         raise ValueError(f"unknown solver {solver!r}; valid solvers: {', '.join(SOLVERS)}")
     if integer_search not in ("auto", "fixed"):
         raise ValueError(f"`integer_search` must be 'auto' or 'fixed', got {integer_search!r}")
-    for name, v, least in (("supersample", supersample, 1), ("pyramid", pyramid, 1),
-                           ("max_steps", max_steps, 0)):  # fmt: skip
+    for name, v, least in (
+        ("supersample", supersample, 1),
+        ("pyramid", pyramid, 1),
+        ("max_steps", max_steps, 0),
+    ):
         if not isinstance(v, int | np.integer) or v < least:
             raise ValueError(f"`{name}` must be an integer >= {least}, got {v!r}")
     bad = sorted(set(kwargs) - set(_RENDER_KWARGS))
@@ -449,6 +457,20 @@ def downsample(img, size: tuple[int, int]) -> np.ndarray:
     return np.einsum("ih,hw...,jw->ij...", ry, img, rx).astype(np.float32)
 
 
+def render_target(
+    shader, mesh, camera, size, params=None, supersample: int = 1, **render_kwargs
+) -> np.ndarray:
+    """`jaxshade.render` at `supersample` x `supersample` samples per pixel, box-filtered
+    to `size` (W, H): the image `fit(..., supersample=s)` compares with its target.
+    Returns (H, W, 4) float32 NumPy."""
+    w, h = size
+    s = int(supersample)
+    img = np.asarray(
+        js.render(shader, mesh, camera, (w * s, h * s), params=params, **render_kwargs)
+    )
+    return img.reshape(h, s, w, s, 4).mean(axis=(1, 3)) if s > 1 else img
+
+
 def _level_sizes(size: tuple[int, int], pyramid: int) -> list[tuple[int, int]]:
     """Coarse to fine: size / 2^(pyramid - 1), ..., size / 2, size."""
     w, h = size
@@ -480,16 +502,36 @@ class _Solved:
 class _Session:
     """One call of `fit`: builds problems per level, runs solves and scans, logs."""
 
-    def __init__(self, prog, packing, base, views_of, full, solver, rtol, atol, max_steps,
-                 channels, culling, antialias, supersample, bar):  # fmt: skip
+    def __init__(
+        self,
+        prog,
+        packing,
+        base,
+        views_of,
+        full,
+        solver,
+        rtol,
+        atol,
+        max_steps,
+        channels,
+        culling,
+        antialias,
+        supersample,
+        bar,
+    ):
         self.prog, self.packing, self.base, self.views_of = prog, packing, base, views_of
         self.full, self.solver, self.rtol, self.atol = full, solver, rtol, atol
         self.max_steps, self.bar = max_steps, bar
         self.statics = (channels, culling, antialias, supersample)
         self.history: list[float] = []
+        self.render_counts: list[int] = []
         self.steps = 0
         self.renders = 0
         self._views: dict[tuple[int, int], tuple[_View, ...]] = {}
+
+    def log(self, loss: float) -> None:
+        self.history.append(loss)
+        self.render_counts.append(self.renders)
 
     def problem(self, size) -> _Problem:
         return _Problem(self.prog, self.packing, tuple(size), *self.statics)
@@ -505,18 +547,12 @@ class _Session:
         return float(loss), np.asarray(jac)
 
     def scan(self, z, tf, name: str, values: np.ndarray) -> np.ndarray:
-        """Loss at full size for each integer value of `name`, z otherwise as is."""
+        """Loss at full size for each value of the integer `name`, z otherwise as is.
+
+        Each candidate is evaluated by the start check's compiled function (so a scan
+        compiles nothing new; it costs 1 + k renders a candidate, k = len(z))."""
         sl = self.packing.slices()[name]
-        problem, data = self.problem(self.full), self.data(self.full, tf)
-        out = []
-        for i in range(0, len(values), _SCAN_CHUNK):
-            chunk = values[i : i + _SCAN_CHUNK]
-            padded = np.concatenate([chunk, np.full(_SCAN_CHUNK - len(chunk), chunk[-1])])
-            losses = _scan_losses(problem, jnp.asarray(z), data, sl.start, sl.stop - sl.start,
-                                  jnp.asarray(padded, jnp.float32))  # fmt: skip
-            out.append(np.asarray(losses)[: len(chunk)])
-            self.renders += len(chunk)
-        return np.concatenate(out)
+        return np.array([self.jacobian(z, tf.freeze(sl, v))[0] for v in values])
 
     def solve(self, z, tf, sizes, label: str) -> _Solved:
         """The continuous solve through the pyramid `sizes`, each level from the last."""
@@ -539,9 +575,11 @@ class _Session:
             fn = _LossFn(problem)
             f_struct = jax.ShapeDtypeStruct((), jnp.float32)
         y = jnp.asarray(z0, jnp.float32)
+        if self.solver == "nelder-mead":
+            y = tuple(y)
         dynamic, static = eqx.partition(_solver_init(solver, fn, y, data, f_struct), eqx.is_array)
         done, result = _solver_terminate(solver, fn, y, data, dynamic, static)
-        last_good, shrinks = np.asarray(y), _shrinks(dynamic)
+        last_good, shrinks = np.asarray(_vector(y)), _shrinks(dynamic)
         self.bar.set_description(f"fit ({label})")
         for i in range(self.max_steps):
             if bool(done) or result != optx.RESULTS.successful:
@@ -551,12 +589,15 @@ class _Session:
             self.renders += _step_renders(self.solver, k, i == 0, _shrinks(dynamic) - shrinks)
             shrinks, loss = _shrinks(dynamic), float(loss)
             if not math.isfinite(loss) or not bool(trial_ok):
-                what = (f"the loss became {loss}" if not math.isfinite(loss) else "the "
-                        "solver's next point is not finite (a NaN or infinite derivative?)")  # fmt: skip
+                what = (
+                    f"the loss became {loss}"
+                    if not math.isfinite(loss)
+                    else "the solver's next point is not finite (a NaN or infinite derivative?)"
+                )
                 status = f"stopped at step {self.steps} ({label}): non-finite value: {what}"
                 return _Solved(last_good, False, status, nonfinite=True)
-            last_good = np.asarray(y)
-            self.history.append(loss)
+            last_good = np.asarray(_vector(y))
+            self.log(loss)
             self.bar.update(1)
             self.bar.set_postfix(loss=f"{loss:.3e}")
             done, result = _solver_terminate(solver, fn, y, data, dynamic, static)
@@ -568,8 +609,10 @@ class _Session:
             nonfinite = result == optx.RESULTS.nonfinite
             return _Solved(last_good, False, status, nonfinite=bool(nonfinite))
         else:
-            status = (f"stopped after max_steps={self.max_steps} steps ({label}) before "
-                      f"reaching rtol={self.rtol:g}, atol={self.atol:g}")  # fmt: skip
+            status = (
+                f"stopped after max_steps={self.max_steps} steps ({label}) before "
+                f"reaching rtol={self.rtol:g}, atol={self.atol:g}"
+            )
         return _Solved(last_good, ok, status)
 
 
@@ -578,8 +621,8 @@ def _candidates(lo: float, hi: float) -> np.ndarray:
 
 
 def _search_integer(sess: _Session, z, tf, name, lo, hi) -> float:
-    """The best integer value of `name` in [lo, hi] at z: every candidate (one vmap per
-    16), or coarse to fine (64 spread candidates, then the neighbourhood) for more."""
+    """The best integer value of `name` in [lo, hi] at z: every candidate, or coarse to
+    fine (64 spread candidates, then the neighbourhood of the best) when there are more."""
     cand = _candidates(lo, hi)
     if len(cand) > _MAX_CANDIDATES:
         stride = math.ceil(len(cand) / _MAX_CANDIDATES)
@@ -702,11 +745,12 @@ def fit(
     continuous value in its bounds, solved with the others (all pyramid levels: a
     shader's integer is a float uniform, and the step-like ops it feeds have surrogate
     derivatives); (2) a scan: each integer in turn is set to every candidate in its
-    bounds, the loss of each scored at the relaxed solution by one `jax.vmap` per 16
-    candidates (coarse to fine beyond 64 candidates), and the best is kept; (3) the
-    continuous solve at full size with the integers fixed, then one more scan there,
-    and if it moves an integer, one more solve. Cost: two scans (2 x the number of
-    candidates renders) and up to three solves. Integers are never left non-integral.
+    bounds and the loss at the relaxed solution is scored (coarse to fine beyond 64
+    candidates); the best is kept; (3) the continuous solve at full size with the
+    integers fixed, then one more scan there and, if it moves an integer, one more
+    solve. Cost: two scans of (number of candidates) evaluations, each by the compiled
+    start check (1 + k renders: no new compilation), and up to three solves. The
+    result's integers are always integral.
 
     **Returns:** a `FitResult`.
 
@@ -721,12 +765,15 @@ def fit(
     _check_options(solver, integer_search, supersample, pyramid, max_steps, render_kwargs)
     if isinstance(params, str):
         params = [p for p in params.split(",") if p.strip()]
-    names = list(dict.fromkeys(check_names(list(params or infos), infos, "`params`")))
+    names = list(
+        dict.fromkeys(check_names(list(infos if params is None else params), infos, "`params`"))
+    )
     if not names:
         raise ValueError(f"`params` is empty; valid parameters: {', '.join(sorted(infos))}")
     bounds = dict(bounds or {})
-    user_bounds = dict(zip(check_names(list(bounds), infos, "`bounds`"), bounds.values(),
-                           strict=True))  # fmt: skip
+    user_bounds = dict(
+        zip(check_names(list(bounds), infos, "`bounds`"), bounds.values(), strict=True)
+    )
     starts = _starts(prog, init)
     bnds = {n: resolve_bounds(infos[n], user_bounds.get(n)) for n in names}
     _check_starts(names, starts, bnds, infos)
@@ -740,11 +787,12 @@ def fit(
     base = dict(
         fixed={n: jnp.asarray(v, jnp.float32) for n, v in starts.items() if n not in names},
         mesh=_MeshData.of(mesh),
-        textures={k: jnp.asarray(v, jnp.float32)
-                  for k, v in (render_kwargs.get("textures") or {}).items()},
+        textures={
+            k: jnp.asarray(v, jnp.float32) for k, v in (render_kwargs.get("textures") or {}).items()
+        },
         background=bg,
         transform=None if xf is None else jnp.asarray(xf, jnp.float32),
-    )  # fmt: skip
+    )
     packing, tf, z = pack({n: starts[n] for n in names}, bnds)
     culling = render_kwargs.get("culling") or getattr(shader, "culling", "back")
 
@@ -752,14 +800,26 @@ def fit(
 
     bar = tqdm(total=None, disable=not progress, unit="step", leave=False)
     sess = _Session(
-        prog, packing, base, lambda s: _views(cameras, targets, times, mask_arr, s, channels),
-        full, solver, rtol, atol, max_steps, channels, culling,
-        bool(render_kwargs.get("antialias", True)), supersample, bar,
-    )  # fmt: skip
+        prog,
+        packing,
+        base,
+        lambda s: _views(cameras, targets, times, mask_arr, s, channels),
+        full,
+        solver,
+        rtol,
+        atol,
+        max_steps,
+        channels,
+        culling,
+        bool(render_kwargs.get("antialias", True)),
+        supersample,
+        bar,
+    )
     try:
         ints = [n for n in names if infos[n].integer]
-        z, tf, success, status, insensitive = _run(sess, z, tf, ints, bnds, integer_search,
-                                                   _level_sizes(full, pyramid))  # fmt: skip
+        z, tf, success, status, insensitive = _run(
+            sess, z, tf, ints, bnds, integer_search, _level_sizes(full, pyramid)
+        )
         loss, _ = sess.jacobian(z, tf)  # the end check: the loss at full size
     finally:
         bar.close()
@@ -769,17 +829,34 @@ def fit(
         if "non-finite" not in status:
             status = f"{status}; the final loss is not finite ({loss})"
     res = FitResult(
-        params={n: _value(values[n], infos[n]) for n in names}, loss=loss, steps=sess.steps,
-        success=bool(success), history=sess.history, renders=sess.renders, status=status,
-        insensitive=insensitive, start={n: _value(starts[n], infos[n]) for n in infos},
+        params={n: _value(values[n], infos[n]) for n in names},
+        loss=loss,
+        steps=sess.steps,
+        success=bool(success),
+        history=sess.history,
+        renders=sess.renders,
+        status=status,
+        insensitive=insensitive,
+        start={n: _value(starts[n], infos[n]) for n in infos},
+        render_counts=sess.render_counts,
         seconds=_time.perf_counter() - t_start,
-    )  # fmt: skip
+    )
     if report is not None:
         from ._report import report_image
 
         kw = {k: v for k, v in render_kwargs.items() if k != "time"}
-        report_image(res, shader, mesh, cameras[0], targets[0], report, background=background,
-                     time=times[0], supersample=supersample, **kw)  # fmt: skip
+        report_image(
+            res,
+            shader,
+            mesh,
+            cameras[0],
+            targets[0],
+            report,
+            background=background,
+            time=times[0],
+            supersample=supersample,
+            **kw,
+        )
     return res
 
 
@@ -805,16 +882,24 @@ def _run(sess: _Session, z, tf, ints, bnds, integer_search, sizes):
         for n in ints:
             tf = tf.freeze(slices[n], float(sess.packing.from_z(jnp.asarray(z), tf)[n][0]))
     start_loss, jac = sess.jacobian(z, tf)
-    sess.history.append(start_loss)
+    sess.log(start_loss)
     frozen = np.asarray(tf.frozen)
     insensitive = [n for n in _insensitive(sess.packing, jac) if not np.all(frozen[slices[n]])]
     for n in insensitive:
         tf = tf.freeze(slices[n], sess.packing.from_z(jnp.asarray(z), tf)[n])
-    notes = ([f"insensitive at the start (derivative exactly zero, kept at their start): "
-              f"{', '.join(insensitive)}"] if insensitive else [])  # fmt: skip
+    notes = (
+        [
+            f"insensitive at the start (derivative exactly zero, kept at their start): "
+            f"{', '.join(insensitive)}"
+        ]
+        if insensitive
+        else []
+    )
     if not math.isfinite(start_loss):
-        status = (f"stopped at the start: non-finite loss ({start_loss}) at the start "
-                  "values; check `init`, `bounds` and the target")  # fmt: skip
+        status = (
+            f"stopped at the start: non-finite loss ({start_loss}) at the start "
+            "values; check `init`, `bounds` and the target"
+        )
         return z, tf, False, status, insensitive
     searching = [n for n in ints if n not in insensitive and integer_search == "auto"]
     free = [n for n in sess.packing.names if n not in insensitive and n not in ints]

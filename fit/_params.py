@@ -130,8 +130,9 @@ class Packing:
 
     def to_z(self, values: Mapping[str, np.ndarray], tf: Transform) -> np.ndarray:
         """(k,) float32 z of {name: flat values} (the inverse of `from_z`)."""
-        x = np.concatenate([np.asarray(values[n], np.float64).reshape(-1) for n in self.names]
-                           or [np.zeros(0)])  # fmt: skip
+        x = np.concatenate(
+            [np.asarray(values[n], np.float64).reshape(-1) for n in self.names] or [np.zeros(0)]
+        )
         arrays = (np.asarray(a, np.float64) for a in (tf.lo, tf.hi, tf.scale))
         return _to_z(np.asarray(self.kinds, np.int64), *arrays, x)
 

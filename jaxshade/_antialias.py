@@ -12,9 +12,8 @@ with respect to everything that moves geometry, in forward and in reverse mode.
 Silhouette edges (as in nvdiffrast) are the mesh-boundary edges and the edges between a
 front-facing and a back-facing triangle; edges inside one smooth surface are left alone.
 The pairs that touch a silhouette triangle are few (they follow the outline), so they
-are compacted to a list of static capacity and only those are blended; when a frame has
-more candidates than the capacity, every pair is processed instead (a `lax.cond`, so
-nothing is ever dropped).
+are compacted into chunks of static capacity and only those are blended, chunk after
+chunk until every candidate is done (nothing is ever dropped).
 """
 
 from __future__ import annotations
@@ -63,7 +62,8 @@ def neighbours(tri) -> np.ndarray | jax.Array:
         order = np.lexsort((hi, lo))
         lo_s, hi_s, slot_s = lo[order], hi[order], slot[order]
     else:
-        lo_s, hi_s, slot_s = jax.lax.sort((lo, hi, slot), num_keys=2)
+        ops = (jnp.asarray(lo), jnp.asarray(hi), jnp.asarray(slot))
+        lo_s, hi_s, slot_s = jax.lax.sort(ops, num_keys=2)
     same = (lo_s[:-1] == lo_s[1:]) & (hi_s[:-1] == hi_s[1:])
     if xp is np:
         partner = np.full(3 * n_tri, -1, np.int32)
@@ -137,8 +137,8 @@ def antialias(
     - `pos`: (V, 4) float32 clip-space positions (gradients flow to them).
     - `tri`: (T, 3) int32 triangles.
     - `nbr`: optional (T, 3) int32 topology from `neighbours(tri)` (computed if None).
-    - `capacity`: static number of candidate pixel pairs blended on the fast path
-      (default 16·(W + H)); beyond it every pair is blended.
+    - `capacity`: static number of candidate pixel pairs blended per chunk
+      (default 16·(W + H)); more candidates take more chunks.
 
     **Returns:** (H, W, C) float32, equal to `color` away from silhouette edges.
     """
@@ -146,9 +146,9 @@ def antialias(
         return color
     h, w = rast.tri_id.shape
     n_ch = color.shape[-1]
-    nbr = neighbours(tri) if nbr is None else nbr
+    nbr = jnp.asarray(neighbours(tri) if nbr is None else nbr)
     lines, front = edge_table(pos, tri)
-    sil = _silhouette(jnp.asarray(nbr), jax.lax.stop_gradient(front))
+    sil = _silhouette(nbr, jax.lax.stop_gradient(front))
     ids = rast.tri_id.reshape(-1)
     dep = jax.lax.stop_gradient(rast.depth).reshape(-1)
     flat = color.reshape(-1, n_ch)
@@ -162,22 +162,30 @@ def antialias(
     )
     cap = int(capacity) if capacity is not None else 16 * (w + h)
     cap = max(1, min(cap, pa.shape[0]))
+    pa_j, pb_j = jnp.asarray(pa), jnp.asarray(pb)
+    rank = jnp.cumsum(cand) - 1  # position of each candidate in the candidate list
+    n_cand = rank[-1] + 1
 
-    def blend(sel_a, sel_b):
-        da, db = _blend_pairs(flat[sel_a], flat[sel_b], ids[sel_a], ids[sel_b], dep[sel_a],
-                              dep[sel_b], p[:, sel_a], p[:, sel_b], lines, sil)  # fmt: skip
-        return jnp.zeros_like(flat).at[sel_a].add(da).at[sel_b].add(db)
+    def chunk(k, delta):
+        # Candidates number k*cap .. (k+1)*cap - 1 (usually all of them in chunk 0).
+        mine = cand & (rank >= k * cap) & (rank < (k + 1) * cap)
+        (sel,) = jnp.nonzero(mine, size=cap, fill_value=0)
+        # Padding entries (pixel 0 with itself) have equal ids, so they blend nothing.
+        valid = jnp.arange(cap) < jnp.sum(mine)
+        sa = jnp.where(valid, pa_j[sel], 0)
+        sb = jnp.where(valid, pb_j[sel], 0)
+        da, db = _blend_pairs(flat[sa], flat[sb], ids[sa], ids[sb], dep[sa], dep[sb],
+                              p[:, sa], p[:, sb], lines, sil)  # fmt: skip
+        return delta.at[sa].add(da).at[sb].add(db)
 
-    def compact(_):
-        (sel,) = jnp.nonzero(cand, size=cap, fill_value=pa.shape[0])
-        ok = sel < pa.shape[0]
-        sa = jnp.where(ok, jnp.asarray(pa)[jnp.minimum(sel, pa.shape[0] - 1)], 0)
-        sb = jnp.where(ok, jnp.asarray(pb)[jnp.minimum(sel, pa.shape[0] - 1)], 0)
-        # Padding entries pair pixel 0 with itself: same id, so they blend nothing.
-        return blend(sa, sb)
+    # Chunks of candidates until all are done: nothing is dropped, however long the
+    # outline. A static-length scan whose idle chunks cost one test (`lax.cond`), so that
+    # reverse-mode AD works (a dynamic-length loop would not transpose).
+    n_chunks = -(-pa.shape[0] // cap)
 
-    def everything(_):
-        return blend(jnp.asarray(pa), jnp.asarray(pb))
+    def body(delta, k):
+        delta = jax.lax.cond(k * cap < n_cand, lambda d: chunk(k, d), lambda d: d, delta)
+        return delta, None
 
-    delta = jax.lax.cond(jnp.sum(cand) <= cap, compact, everything, None)
+    delta, _ = jax.lax.scan(body, jnp.zeros_like(flat), jnp.arange(n_chunks))
     return (flat + delta).reshape(color.shape)

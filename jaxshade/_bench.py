@@ -65,7 +65,7 @@ import time
 import traceback
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -234,52 +234,64 @@ class EffectSetup:
 
 def effect_setup(name: str) -> EffectSetup:
     """The benchmark configuration of effect `name` ("lambert" or "cel-shading")."""
+    if name == "lambert":
+        return _lambert_setup()
+    if name == "cel-shading":
+        return _cel_setup()
+    raise ValueError(f"unknown benchmark effect {name!r}; valid: lambert, cel-shading")
+
+
+def _lambert_setup() -> EffectSetup:
     import jax.numpy as jnp
 
-    if name == "lambert":
-        shader = lambert_shader()
-        params = {
-            "light_direction": np.array(LIGHT, np.float32),
-            "diffuse_color": np.array(DIFFUSE, np.float32),
-        }
-        target = {
-            "light_direction": np.array([0.8, -1.1, -0.9], np.float32),
-            "diffuse_color": np.array([0.9, 0.85, 0.5, 1.0], np.float32),
-        }
+    shader = lambert_shader()
+    params = {
+        "light_direction": np.array(LIGHT, np.float32),
+        "diffuse_color": np.array(DIFFUSE, np.float32),
+    }
+    target = {
+        "light_direction": np.array([0.8, -1.1, -0.9], np.float32),
+        "diffuse_color": np.array([0.9, 0.85, 0.5, 1.0], np.float32),
+    }
 
-        def jac_params(x):
-            return {"light_direction": x, "diffuse_color": jnp.asarray(params["diffuse_color"])}
+    def jac_params(x):
+        return {"light_direction": x, "diffuse_color": jnp.asarray(params["diffuse_color"])}
 
-        return EffectSetup(
-            name, shader, params, target, ("light_x", "light_y", "light_z"),
-            params["light_direction"].copy(), jac_params, lambda m: m,
-        )  # fmt: skip
-    if name == "cel-shading":
-        from jaxshade import effects
+    return EffectSetup(
+        "lambert", shader, params, target, ("light_x", "light_y", "light_z"),
+        params["light_direction"].copy(), jac_params, lambda m: m,
+    )  # fmt: skip
 
-        shader = effects.get("cel-shading")
-        params = {k: np.atleast_1d(np.asarray(v, np.float32)) for k, v in shader.parameters.items()}
-        params = {k: v.reshape(()) if v.size == 1 else v for k, v in params.items()}
-        target = dict(params)
-        target["thickness"] = np.float32(params["thickness"] * 1.25)
-        target["ambient"] = np.float32(params["ambient"] + 0.1)
-        target["light_direction"] = params["light_direction"] + np.float32([0.0, 0.1, -0.3])
 
-        def jac_params(x):
-            out: dict[str, Any] = {k: jnp.asarray(v) for k, v in params.items()}
-            out["thickness"] = x[0]
-            out["ambient"] = x[1]
-            out["light_direction"] = out["light_direction"].at[0].set(x[2])
-            return out
+def _cel_setup() -> EffectSetup:
+    import jax.numpy as jnp
 
-        x0 = np.array(
-            [params["thickness"], params["ambient"], params["light_direction"][0]], np.float32
-        )
-        return EffectSetup(
-            name, shader, params, target, ("thickness", "ambient", "light_x"), x0, jac_params,
-            shader.prepare_mesh,
-        )  # fmt: skip
-    raise ValueError(f"unknown benchmark effect {name!r}; valid: lambert, cel-shading")
+    from jaxshade import effects
+
+    shader = effects.get("cel-shading")
+    params = {k: np.atleast_1d(np.asarray(v, np.float32)) for k, v in shader.parameters.items()}
+    params = {k: v.reshape(()) if v.size == 1 else v for k, v in params.items()}
+    target = dict(params)
+    target["thickness"] = np.asarray(params["thickness"] * 1.25, np.float32)
+    target["ambient"] = np.asarray(params["ambient"] + 0.1, np.float32)
+    target["light_direction"] = params["light_direction"] + np.float32(0.1) * np.array(
+        [0.0, 1.0, -3.0], np.float32
+    )
+
+    def jac_params(x):
+        out: dict[str, Any] = {k: jnp.asarray(v) for k, v in params.items()}
+        out["thickness"] = x[0]
+        out["ambient"] = x[1]
+        out["light_direction"] = out["light_direction"].at[0].set(x[2])
+        return out
+
+    x0 = np.array(
+        [params["thickness"], params["ambient"], params["light_direction"][0]], np.float32
+    )
+    return EffectSetup(
+        "cel-shading", shader, params, target, ("thickness", "ambient", "light_x"), x0,
+        jac_params, shader.prepare_mesh,
+    )  # fmt: skip
 
 
 def effects_available() -> str | None:
@@ -556,7 +568,7 @@ class Scene:
     name: str
     pos: np.ndarray
     tri: np.ndarray
-    culling: str
+    culling: Literal["back", "front", "none"]
     note: str
     ambiguous_edges: bool = False  # near-plane intersections: allow 1/8-pixel edge cases
 
@@ -612,25 +624,33 @@ def scene_one_tile(size: int, n: int | None = None, seed: int = 0) -> Scene:
     return Scene("one-tile", pos, tri, "none", f"{n:,} triangles in one 4x4 tile")
 
 
-def scene_near_wall(size: int, n_side: int | None = None, seed: int = 0) -> Scene:
+def scene_near_wall(
+    size: int, n_side: int | None = None, seed: int = 0, spikes: bool = False
+) -> Scene:
     """A close-up: the camera's near plane cuts through a bumpy wall.
 
-    An n_side x n_side grid (2 triangles per cell) facing the camera, whose vertices sit at
-    view depth near * (1 + 1.5 u), u uniform in [-1, 1]: half are in front of the near plane
-    and a sixth behind the eye (w < 0), so about 75% of the triangles cross the near plane
-    and are clipped. At 512², 200 x 200 cells (80k triangles).
+    An n_side x n_side grid (2 triangles per cell) facing the camera at view depth near,
+    each vertex moved in depth by up to one cell (uniformly), so that about half the
+    vertices lie in front of the near plane and 75% of the triangles cross it and are
+    clipped. At 512², 200 x 200 cells (80k triangles), each a few pixels wide.
+
+    `spikes=True` ("near-spikes") moves the vertices by up to 1.5 near instead: a sixth of
+    them lie behind the eye (w < 0), and neighbouring vertices differ in depth by far more
+    than their spacing, so the triangles are long radial slivers seen nearly edge-on, whose
+    bounding boxes span hundreds of tiles: a stress test of bounding-box binning.
     """
     import jaxshade as js
 
     rng = np.random.default_rng(seed)
     n_side = n_side if n_side is not None else (200 if size >= 512 else 10)
-    near = 0.1
+    near, half = 0.1, 1.6 * 0.1
     cam = js.Camera.look_at(
         eye=(0.0, 0.0, 0.0), target=(0.0, 0.0, -1.0), fov_y=60.0, near=near, far=10.0
     )
-    g = np.linspace(-1.6 * near, 1.6 * near, n_side + 1)
+    g = np.linspace(-half, half, n_side + 1)
     gx, gy = np.meshgrid(g, g)
-    gz = -near * (1.0 + 1.5 * rng.uniform(-1.0, 1.0, gx.shape))
+    amplitude = 1.5 * near if spikes else 2 * half / n_side
+    gz = -near + amplitude * rng.uniform(-1.0, 1.0, gx.shape)
     world = np.stack([gx.ravel(), gy.ravel(), gz.ravel(), np.ones(gx.size)], 1)
     pos = (world @ np.asarray(cam.world_to_clip(), np.float64).T).astype(np.float32)
     idx = np.arange((n_side + 1) ** 2).reshape(n_side + 1, n_side + 1)
@@ -640,7 +660,15 @@ def scene_near_wall(size: int, n_side: int | None = None, seed: int = 0) -> Scen
     d_near = pos[:, 2] + pos[:, 3]  # >= 0 in front of the near plane
     crossing = np.any(d_near[tri] < 0, 1) & np.any(d_near[tri] >= 0, 1)
     note = f"{len(tri):,} triangles, {crossing.mean():.0%} cross the near plane"
-    return Scene("near-wall", pos, tri, "none", note, ambiguous_edges=True)
+    if spikes:
+        note += f", {np.mean(pos[:, 3] < 0):.0%} of vertices behind the eye"
+    name = "near-spikes" if spikes else "near-wall"
+    return Scene(name, pos, tri, "none", note, ambiguous_edges=True)
+
+
+def scene_near_spikes(size: int, n_side: int | None = None, seed: int = 0) -> Scene:
+    """`scene_near_wall` with spikes (long slivers, vertices behind the eye)."""
+    return scene_near_wall(size, n_side, seed, spikes=True)
 
 
 ADVERSARIAL: dict[str, Callable[..., Scene]] = {
@@ -648,6 +676,7 @@ ADVERSARIAL: dict[str, Callable[..., Scene]] = {
     "subpixel": scene_subpixel,
     "one-tile": scene_one_tile,
     "near-wall": scene_near_wall,
+    "near-spikes": scene_near_spikes,
 }
 
 
@@ -785,6 +814,7 @@ def run_job(kind: str, spec: dict, timeout: float = CELL_TIMEOUT_S) -> dict:
     os.close(fd)
     cmd = [sys.executable, "-m", "jaxshade._bench", "--worker", kind, "--spec", json.dumps(spec)]
     t0 = time.perf_counter()
+    res: dict[str, Any]
     try:
         proc = subprocess.run(
             cmd + ["--result", path], env=env, capture_output=True, text=True, timeout=timeout

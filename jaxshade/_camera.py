@@ -100,11 +100,11 @@ class Camera:
         return cam
 
     def _validate(self) -> None:
-        vals = {k: _concrete(getattr(self, k)) for k in ("fov_y", "aspect", "near", "far")}
-        vals["width"] = _concrete(self.width)
-        if any(v is None for v in vals.values()):
+        vals = [_concrete(getattr(self, k)) for k in ("fov_y", "aspect", "near", "far", "width")]
+        concrete = [v for v in vals if v is not None]
+        if len(concrete) < len(vals):
             return  # traced: checked by the caller's concrete call
-        fov, aspect, near, far, width = (float(vals[k]) for k in vals)
+        fov, aspect, near, far, width = (float(v) for v in concrete)
         _check(
             self.ortho or 0.0 < fov < 180.0,
             f"Camera: `fov_y` must be in (0, 180) degrees, got {fov}",
@@ -119,9 +119,9 @@ class Camera:
         eye, target, up = (_concrete(x) for x in (self.eye, self.target, self.up))
         if eye is not None and target is not None and up is not None:
             fwd = target - eye
-            _check(np.linalg.norm(fwd) > 0, "Camera: `eye` and `target` must differ")
+            _check(bool(np.linalg.norm(fwd) > 0), "Camera: `eye` and `target` must differ")
             _check(
-                np.linalg.norm(np.cross(fwd, up)) > 1e-9 * np.linalg.norm(fwd),
+                bool(np.linalg.norm(np.cross(fwd, up)) > 1e-9 * np.linalg.norm(fwd)),
                 "Camera: `up` must not be parallel to the view direction (target - eye)",
             )
 

@@ -205,7 +205,9 @@ def cmd_bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="jaxshade", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="jaxshade", description=(__doc__ or "jaxshade").splitlines()[0]
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
     sub.add_parser("effects", help="list the effects and their parameters")

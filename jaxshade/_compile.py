@@ -36,6 +36,7 @@ class Instr:
     size: int
     stage: str  # "const" | "uniform" | "vertex" | "fragment"
     site: str = field(compare=False, default="")
+    serial: int = field(compare=False, default=0)
 
 
 @dataclass(frozen=True)
@@ -161,7 +162,8 @@ def compile_graph(position: Node, color: Node, kills: tuple[Node, ...] = ()) -> 
                     canon.size,
                     _STAGE_OF[canon.kind],
                     canon.site,
-                )  # fmt: skip
+                    node.serial,
+                )
             )
         res = (ids[key], canon)
         memo[id(node)] = res
@@ -179,7 +181,9 @@ def _finish(instrs: list[Instr], pos_id: int, col_id: int, kill_ids: tuple[int, 
     textures: dict[str, None] = {}
     builtins: dict[str, None] = {}
     varyings: dict[int, bool] = {}
-    for ins in instrs:
+    # Parameters in declaration order (creation serial), everything else in SSA order.
+    order = sorted(instrs, key=lambda i: (0, i.serial) if i.op == "param" else (1, i.out))
+    for ins in order:
         if ins.op == "param":
             name, default, shape, integer, bounds = ins.attrs
             info = ParamInfo(name, default, shape, integer, bounds)

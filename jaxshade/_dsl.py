@@ -40,11 +40,12 @@ class Node:
     indices, sampler modes), `site` where it was created (not part of its identity).
     """
 
-    __slots__ = ("op", "args", "size", "kind", "attrs", "site", "_key")
+    __slots__ = ("op", "args", "size", "kind", "attrs", "site", "serial", "_key")
 
     def __init__(self, op: str, args: tuple[Node, ...], size: int, kind: int, attrs=(), site=""):
         self.op, self.args, self.size, self.kind = op, args, size, kind
         self.attrs, self.site = attrs, site
+        self.serial = 0
         self._key: tuple | None = None
 
     def key(self) -> tuple:
@@ -356,6 +357,16 @@ def overwrite(v, idx: tuple[int, ...], x, *, _site: str) -> Value:
     return make("overwrite", (v, x), (idx,), site=_site, size=v.size)
 
 
+_SERIAL = [0]
+
+
 def leaf(op: str, size: int, kind: int, attrs: tuple, site: str) -> Value:
-    """A graph input (parameter, attribute, built-in): a node without arguments."""
-    return Value(Node(op, (), size, kind, attrs, site))
+    """A graph input (parameter, attribute, built-in): a node without arguments.
+
+    Its creation serial (not part of its identity) lets parameters be listed in the
+    order the shader declared them.
+    """
+    _SERIAL[0] += 1
+    node = Node(op, (), size, kind, attrs, site)
+    node.serial = _SERIAL[0]
+    return Value(node)

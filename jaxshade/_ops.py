@@ -387,12 +387,13 @@ def get_named_parameter(
         integer = isinstance(default, int | np.integer) and not isinstance(default, bool)
     if integer and arr.size != 1:
         raise graph_error(site, f"integer parameter {name!r} must be a scalar", "")
+    limits = None
     if bounds is not None:
         if len(bounds) != 2:
             raise graph_error(site, f"`bounds` of {name!r} must be (lo, hi)", "")
-        bounds = tuple(None if b is None else float(b) for b in bounds)
+        limits = tuple(None if b is None else float(b) for b in bounds)
     defaults = tuple(float(x) for x in arr.reshape(-1))
-    attrs = (canonical_name(name), defaults, tuple(arr.shape), bool(integer), bounds)
+    attrs = (canonical_name(name), defaults, tuple(arr.shape), bool(integer), limits)
     return leaf("param", arr.size, UNIFORM, attrs, site)
 
 

@@ -139,15 +139,15 @@ def mesh_inputs(prog: Program, mesh) -> tuple[dict[str, jax.Array], jax.Array]:
     return attrs, jnp.asarray(mesh.triangles, jnp.int32)
 
 
-_TOPOLOGY: dict[tuple, np.ndarray] = {}
+_TOPOLOGY: dict[tuple, Any] = {}
 
 
-def mesh_topology(mesh) -> np.ndarray | None:
+def mesh_topology(mesh) -> Any:
     """(T, 3) int32 edge neighbours of a concrete mesh (cached), None if it is traced."""
-    tri = mesh.triangles
-    if isinstance(tri, jax.core.Tracer):
-        return None
-    tri = np.asarray(tri, np.int32)
+    try:
+        tri = np.asarray(mesh.triangles, np.int32)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return None  # traced triangles: the topology is computed inside the draw
     key = (tri.shape, hash(tri.tobytes()))
     nbr = _TOPOLOGY.get(key)
     if nbr is None:

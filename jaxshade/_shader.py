@@ -18,6 +18,8 @@ also a method (`self.normalize(...)`) and every built-in input an attribute
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 from . import _ops
 from ._compile import Program, compile_graph
 from ._dsl import Value, building
@@ -32,6 +34,10 @@ class Shader:
     """
 
     culling: str = "back"
+
+    if TYPE_CHECKING:  # the ops and built-ins are attached below, by name
+
+        def __getattr__(self, name: str) -> Any: ...
 
     def output_position(self) -> Value:
         """Vertex stage: return the clip-space position (float4) of one vertex."""

@@ -1,0 +1,72 @@
+"""The `jaxshade` command line."""
+
+import os
+
+import numpy as np
+import pytest
+
+import jaxshade as js
+from jaxshade import effects
+from jaxshade._cli import main
+
+
+def test_effects_lists_every_effect_and_parameter(capsys):
+    assert main(["effects"]) == 0
+    out = capsys.readouterr().out
+    for name in effects.names():
+        assert f"{name}:" in out
+    assert "thickness (float) = 0.04" in out and "levels (int) = 6" in out
+
+
+def test_render_writes_png_with_params(tmp_path, capsys):
+    out = tmp_path / "cel.png"
+    args = ["render", "cel-shading", "-o", str(out), "--size", "24x20", "--mesh", "icosphere",
+            "--param", "thickness=0.08", "--param", "light direction=1,-0.5,0"]  # fmt: skip
+    assert main(args) == 0
+    img = js.load_image(out)
+    assert img.shape == (20, 24, 4)
+    assert "wrote" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["render", "celshading", "-o", "x.png"], "unknown effect 'celshading'; valid effects: "),
+        (["render", "cel-shading", "-o", "x.png", "--param", "thicknes=1"],
+         "unknown parameter 'thicknes'; valid parameters: ambient, diffuse_color"),
+        (["render", "cel-shading", "-o", "x.png", "--mesh", "tepot"],
+         "unknown mesh 'tepot'; valid meshes: "),
+        (["render", "cel-shading", "-o", "x.png", "--size", "0x10"], "--size must be between"),
+        (["render", "cel-shading", "-o", "x.png", "--param", "ambient=1,2"],
+         "--param ambient needs 1 number"),
+        (["animate", "wavs", "-o", "x.gif"], "unknown effect 'wavs'"),
+    ],
+)  # fmt: skip
+def test_unknown_names_exit_2_and_list_valid_ones(args, message, capsys, tmp_path):
+    os.chdir(tmp_path)
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert message in err
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_demo_renders_every_effect_with_gallery(tmp_path):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--size", "16x16", "--frames", "2"]) == 0
+    for name in effects.names():
+        img = js.load_image(out / f"{name}.png")
+        assert img.shape == (16, 16, 4) and np.all(np.isfinite(img))
+        if getattr(effects.get(name), "animated", False):
+            assert (out / f"{name}.gif").exists()
+    page = (out / "index.html").read_text()
+    assert all(f"{name}.png" in page for name in effects.names())
+
+
+def test_animate_writes_gif(tmp_path):
+    from PIL import Image
+
+    out = tmp_path / "w.gif"
+    assert main(["animate", "waves", "-o", str(out), "--frames", "3", "--fps", "6",
+                 "--size", "16x16"]) == 0  # fmt: skip
+    with Image.open(out) as im:
+        assert im.n_frames >= 2

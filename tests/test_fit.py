@@ -1,0 +1,274 @@
+"""`jaxshade.fit`: round trips (hidden values recovered from a perturbed start), every
+error message, non-finite and insensitive cases, the report PNG, the CLI, and Nelder-Mead
+against Levenberg-Marquardt.
+
+CPU-sized: images <= 48 x 48. Most of the time is XLA compiling each fit's three
+programs (start check, solver init, solver step); tests that share a structure share
+them.
+"""
+
+import numpy as np
+import pytest
+from shaders import Lambert
+
+import jaxshade as js
+from jaxshade import effects, fit
+from jaxshade._cli import main as cli
+from jaxshade.fit import cel, waves, wireframe
+
+
+class Probe(js.Shader):
+    """A flat quad whose colour is `color` times a saturated `gain` (2: clamped, so its
+    derivative is exactly zero) plus sqrt(`root`) and log(`logp`) terms (NaN and infinite
+    values on demand)."""
+
+    def output_position(self):
+        return self.multiply4x4(self.vertex_position, self.local_to_screen_matrix)
+
+    def output_color(self):
+        c = self.param("color", (0.5, 0.5, 0.5))
+        g = self.saturate(self.param("gain", 2.0))
+        extra = self.sqrt(self.param("root", 1.0)) * 0.1 + self.log(self.param("logp", 1.0)) * 0.1
+        return self.float4(c * g + extra, 1.0)
+
+
+PROBE = Probe()
+QUAD = js.meshes.quad()
+PROBE_PARAMS = ["color", "gain", "logp", "root"]  # one structure: one compilation
+PROBE_TARGET = fit.render_target(PROBE, QUAD, None, (8, 8), {"color": (0.2, 0.6, 0.3)})
+
+
+def probe_fit(**init):
+    return fit.fit(PROBE, QUAD, None, PROBE_TARGET, params=PROBE_PARAMS, init=init,
+                   progress=False)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def probe_result():
+    return probe_fit(gain=2.0)
+
+
+# --------------------------------------------------------------------------------------
+# Round trips
+
+
+def test_cel_round_trip_recovers_thickness_levels_light_and_ambient():
+    out = cel.round_trip(size=48, supersample=2)
+    res, err = out["result"], out["errors"]
+    assert res.success, res.status
+    assert isinstance(res.params["levels"], int)
+    assert err["levels"] == 0, res.params
+    assert err["thickness"] < 0.02, res.params
+    assert err["light_direction"] < 1.0, res.params
+    assert err["ambient"] < 0.01, res.params
+    assert res.history[-1] < 1e-3 * res.history[0]
+
+
+def test_wireframe_round_trip_recovers_line_width():
+    out = wireframe.round_trip(size=48)
+    assert out["result"].success, out["result"].status
+    assert out["error"] < 0.03, out["result"].params
+
+
+def test_waves_round_trip_recovers_three_amplitudes():
+    out = waves.round_trip(size=48)
+    assert out["result"].success, out["result"].status
+    assert len(out["errors"]) == 3
+    assert np.all(out["errors"] < 0.03), out["result"].params
+
+
+def test_a_new_start_reuses_the_compiled_fit(probe_result):
+    before = dict(js._render.TRACES)
+    res = probe_fit(gain=2.0, color=(0.9, 0.1, 0.4))
+    assert res.success, res.status
+    assert js._render.TRACES == before  # no retrace of the render for new values
+
+
+# --------------------------------------------------------------------------------------
+# Insensitive and non-finite
+
+
+def test_insensitive_parameter_is_reported_and_the_others_fitted(probe_result):
+    res = probe_result
+    assert res.insensitive == ["gain"]
+    assert "insensitive" in res.status and "gain" in res.status
+    assert res.params["gain"] == 2.0  # kept at its start
+    assert res.success and res.loss < 1e-10
+
+
+def test_non_finite_loss_at_the_start_stops_without_success():
+    res = probe_fit(gain=2.0, logp=-1.0)  # log(-1): NaN everywhere
+    assert not res.success
+    assert "non-finite" in res.status
+    assert not np.isfinite(res.loss)
+    assert np.all(np.isfinite(res.params["color"]))
+
+
+def test_non_finite_derivative_during_the_fit_stops_without_success():
+    res = probe_fit(gain=2.0, root=0.0)  # d sqrt(x)/dx is infinite at 0
+    assert not res.success
+    assert "non-finite" in res.status and "step" in res.status
+    assert all(np.all(np.isfinite(v)) for v in res.params.values())
+    assert np.isfinite(res.history).all()
+
+
+# --------------------------------------------------------------------------------------
+# Bad input: every message
+
+
+CEL = effects.get("cel-shading")
+SMALL = np.zeros((8, 8, 4), np.float32)
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, match",
+    [
+        ({"params": ["thicknes"]}, ValueError,
+         r"unknown parameter 'thicknes' in `params`; valid parameters: ambient, diffuse_color"),
+        ({"params": ["ambient"], "init": {"ambiant": 1.0}}, ValueError,
+         r"unknown parameter 'ambiant' in `init`; valid parameters: "),
+        ({"params": ["ambient"], "bounds": {"colour": (0, 1)}}, ValueError,
+         r"unknown parameter 'colour' in `bounds`"),
+        ({"params": []}, ValueError, r"`params` is empty; valid parameters: ambient"),
+        ({"params": ["ambient"], "size": (16, 8)}, ValueError,
+         r"the target is 8x8 \(W x H\) but the render size is 16x8"),
+        ({"params": ["ambient"], "solver": "adam"}, ValueError,
+         r"unknown solver 'adam'; valid solvers: levenberg-marquardt, bfgs, nelder-mead"),
+        ({"params": ["ambient"], "mask": np.ones((4, 4))}, ValueError,
+         r"`mask` must have shape \(H, W\) = \(8, 8\), got \(4, 4\)"),
+        ({"params": ["ambient"], "mask": np.zeros((8, 8))}, ValueError, r"`mask` is zero"),
+        ({"params": ["ambient"], "mask": -np.ones((8, 8))}, ValueError, r">= 0"),
+        ({"params": ["thickness"], "bounds": {"thickness": (0.1, None)}}, ValueError,
+         r"the start of 'thickness' \(0.04\) is outside its bounds \[0.1, inf\]"),
+        ({"params": ["levels"], "bounds": {"levels": (1, None)}}, ValueError,
+         r"integer parameter 'levels' needs finite bounds"),
+        ({"params": ["ambient"], "bounds": {"ambient": (1, 0)}}, ValueError, r"lo < hi"),
+        ({"params": ["ambient"], "init": {"ambient": (1, 2)}}, ValueError,
+         r"parameter 'ambient' must have 1 component"),
+        ({"params": ["ambient"], "integer_search": "grid"}, ValueError, r"'auto' or 'fixed'"),
+        ({"params": ["ambient"], "supersample": 0}, ValueError, r"`supersample` must be"),
+        ({"params": ["ambient"], "pyramid": 0}, ValueError, r"`pyramid` must be"),
+        ({"params": ["ambient"], "targets": [SMALL]}, ValueError,
+         r"either `target` or `targets`"),
+        ({"params": ["ambient"], "times": [0.0, 1.0]}, ValueError,
+         r"`times` has 2 entries but there are 1 target"),
+        ({"params": ["ambient"], "blend": "alpha"}, TypeError,
+         r"unexpected keyword argument\(s\) \['blend'\]"),
+    ],
+)  # fmt: skip
+def test_bad_input_messages(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        fit.fit(CEL, QUAD, None, SMALL, progress=False, **kwargs)
+
+
+def test_target_with_nan_is_rejected():
+    bad = SMALL.copy()
+    bad[2, 3, 1] = np.nan
+    with pytest.raises(ValueError, match=r"target contains 1 NaN or infinite value\(s\)"):
+        fit.fit(CEL, QUAD, None, bad, params=["ambient"], progress=False)
+
+
+def test_target_of_the_wrong_shape_and_a_missing_target_are_rejected():
+    with pytest.raises(ValueError, match=r"target must have shape \(H, W, 3\) or \(H, W, 4\)"):
+        fit.fit(CEL, QUAD, None, np.zeros((8, 8)), params=["ambient"], progress=False)
+    with pytest.raises(ValueError, match=r"`target` is missing"):
+        fit.fit(CEL, QUAD, None, None, params=["ambient"], progress=False)
+
+
+def test_target_path_is_loaded_and_its_size_checked(tmp_path):
+    path = tmp_path / "t.png"
+    js.save_image(np.zeros((6, 10, 4), np.float32), path)
+    with pytest.raises(ValueError, match=r"the target is 10x6 \(W x H\) but the render size"):
+        fit.fit(CEL, QUAD, None, str(path), params=["ambient"], size=(6, 10), progress=False)
+
+
+# --------------------------------------------------------------------------------------
+# Report and CLI
+
+
+def test_report_image_writes_five_panels(tmp_path, probe_result):
+    path = tmp_path / "report.png"
+    out = fit.report_image(probe_result, PROBE, QUAD, None, PROBE_TARGET, path, min_panel=64)
+    img = js.load_image(path)
+    assert img.shape[:2] == out.shape[:2]
+    panel, gap, title = 64, 6, 18  # 8 px images scaled x8; the layout of _report.py
+    assert img.shape[1] == 5 * panel + 6 * gap and img.shape[0] == panel + title + 2 * gap
+    tops = [gap + i * (panel + gap) for i in range(5)]
+    cells = [img[gap + title : gap + title + panel, x : x + panel, :3] for x in tops]
+    target_cell = np.repeat(np.repeat(PROBE_TARGET[..., :3], 8, 0), 8, 1)
+    np.testing.assert_allclose(cells[0], target_cell, atol=1 / 255 + 1e-6)  # the target
+    np.testing.assert_allclose(cells[2], target_cell, atol=2 / 255 + 1e-6)  # the result
+    assert np.abs(cells[1] - cells[0]).max() > 0.1  # the start differs
+    assert cells[3].max() < 0.05  # no difference left (gain 1: nothing to amplify)
+    assert cells[4].std() > 0.01  # a curve is drawn
+
+
+def test_fit_writes_the_report_when_asked(tmp_path):
+    path = tmp_path / "r.png"
+    res = fit.fit(PROBE, QUAD, None, PROBE_TARGET, params=PROBE_PARAMS, init={"gain": 2.0},
+                  progress=False, report=path)  # fmt: skip
+    assert res.success and path.exists()
+
+
+def _wire_target_png(tmp_path):
+    shader = effects.get("wireframe")
+    img = fit.render_target(shader, js.meshes.icosphere(2), shader.default_camera(), (48, 48),
+                            wireframe.HIDDEN, **shader.render_kwargs())  # fmt: skip
+    path = tmp_path / "wire.png"
+    js.save_image(img, path)
+    return path
+
+
+def test_cli_fits_a_target_png(tmp_path, capsys):
+    target, report = _wire_target_png(tmp_path), tmp_path / "report.png"
+    argv = ["fit", "wireframe", str(target), "--fit", "wire width", "--init", "wire_width=0.9",
+            "--mesh", "icosphere", "--max-steps", "60", "--report", str(report)]  # fmt: skip
+    assert cli(argv) == 0
+    out = capsys.readouterr().out
+    width = float(out.split("wire_width = ")[1].split()[0])
+    assert abs(width / wireframe.HIDDEN["wire_width"] - 1) < 0.03  # through a uint8 PNG
+    for word in ("loss = ", "steps = ", "renders = ", "time = ", "status: converged"):
+        assert word in out
+    assert report.exists()
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--fit", "wire_widht"], "unknown parameter 'wire_widht'; valid parameters: "
+                                  "surface_color, wire_color, wire_width"),
+        (["--fit", "wire_width", "--solver", "sgd"], "unknown solver 'sgd'; valid solvers: "),
+        (["--fit", "wire_width", "--init", "colour=1"], "unknown parameter 'colour'"),
+        (["--fit", "wire_width", "--mesh", "tepot"], "unknown mesh 'tepot'; valid meshes: "),
+    ],
+)  # fmt: skip
+def test_cli_bad_names_exit_2_listing_the_valid_ones(tmp_path, capsys, extra, message):
+    path = tmp_path / "t.png"
+    js.save_image(SMALL, path)
+    assert cli(["fit", "wireframe", str(path), *extra]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_cli_unknown_effect_exits_2(tmp_path, capsys):
+    assert cli(["fit", "wirefram", str(tmp_path / "t.png"), "--fit", "x"]) == 2
+    assert "unknown effect 'wirefram'; valid effects: " in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------------------
+# Solvers
+
+
+def test_levenberg_marquardt_needs_5x_fewer_renders_than_nelder_mead():
+    shader, mesh, cam = Lambert(), js.meshes.icosphere(2), js.Camera.look_at()
+    hidden = {"ambient": 0.3, "diffuse_color": (0.9, 0.5, 0.3, 1.0)}
+    start = {"ambient": 0.18, "diffuse_color": (0.6, 0.7, 0.45, 1.0)}
+    target = fit.render_target(shader, mesh, cam, (12, 12), hidden)
+    needed = {}
+    for solver, steps in (("levenberg-marquardt", 100), ("nelder-mead", 1500)):
+        res = fit.fit(shader, mesh, cam, target, params=list(hidden), init=start, solver=solver,
+                      max_steps=steps, rtol=1e-7, atol=1e-9, progress=False)  # fmt: skip
+        hits = [n for loss, n in zip(res.history, res.render_counts, strict=True) if loss <= 1e-7]
+        assert hits, f"{solver} never reached a loss of 1e-7: {res}"
+        needed[solver] = hits[0]
+        assert len(res.render_counts) == len(res.history) and res.renders >= hits[0]
+    assert 5 * needed["levenberg-marquardt"] <= needed["nelder-mead"], needed

@@ -1,0 +1,596 @@
+"""Render states and passes (`jaxshade.Pass`, `jaxshade.render_passes`) against their
+equations: blending presets and factor pairs, submission-order compositing, depth tests
+and depth write, culling, colour masks, render to texture, a shadow map checked against
+an independent NumPy projection, a gradient across two passes, and the error messages.
+
+Scenes are drawn directly in clip space (w = 1) so every pixel's expected value is known
+in closed form. Quad edges lie on multiples of 1/8 in NDC, never on a pixel centre of the
+16 x 16 images, so coverage is unambiguous. Many independent draws share one
+`render_passes` call (each into its own target): one compilation for all of them.
+"""
+
+from __future__ import annotations
+
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jaxshade.effects._rtt import BasicShader, merge_meshes, rotation
+from jaxshade.effects._shadows import ShadowMapping
+
+import jaxshade as js
+
+
+W = H = 16
+SIZE = (W, H)
+SRC = np.array([0.2, 0.4, 0.6, 0.5], np.float32)
+DST = np.array([0.9, 0.1, 0.3, 0.8], np.float32)
+
+
+class Flat(js.Shader):
+    """Clip position (x, y, z, 1) from the mesh's XYZ; colour: the parameter ``color``."""
+
+    culling = "none"
+
+    def output_position(self):
+        return self.float4(self.vertex_position.xyz, 1.0)
+
+    def output_color(self):
+        return self.get_named_parameter("color", (1.0, 0.0, 0.0, 1.0))
+
+
+class VColor(js.Shader):
+    """Clip position (x, y, z, 1) from XYZ; colour: the interpolated vertex RGBA."""
+
+    def output_position(self):
+        self._c = self.vertex_rgba
+        return self.float4(self.vertex_position.xyz, 1.0)
+
+    def output_color(self):
+        return self.interpolate(self._c)
+
+
+class Copy(js.Shader):
+    """Clip position from XYZ; colour: texture ``name`` at the vertex uv, NEAREST."""
+
+    culling = "none"
+
+    def __init__(self, name: str, filter: str = "nearest"):
+        self.name, self.filter = name, filter
+
+    def output_position(self):
+        self._uv = self.vertex_uv
+        return self.float4(self.vertex_position.xyz, 1.0)
+
+    def output_color(self):
+        return self.sample_texture(
+            self.name, self.interpolate(self._uv), self.filter, "none", "clamp"
+        )
+
+
+FLAT, VCOLOR = Flat(), VColor()
+
+
+def quads(*specs) -> js.Mesh:
+    """Axis-aligned quads in clip space: specs of (x0, x1, y0, y1, z, rgba, ccw)."""
+    pos, col, uv, tri = [], [], [], []
+    for k, (x0, x1, y0, y1, z, rgba, ccw) in enumerate(specs):
+        pos += [(x0, y1, z), (x1, y1, z), (x0, y0, z), (x1, y0, z)]
+        uv += [(0, 0), (1, 0), (0, 1), (1, 1)]
+        col += [rgba] * 4
+        t = np.array([[0, 2, 3], [0, 3, 1]]) + 4 * k  # counter-clockwise in NDC
+        tri += list(t if ccw else t[:, ::-1])
+    return js.Mesh(np.array(pos), np.array(tri), uvs=np.array(uv), colors=np.array(col))
+
+
+def centres() -> tuple[np.ndarray, np.ndarray]:
+    """(x_ndc, y_ndc) of every pixel centre, (H, W) each (row 0 at the top)."""
+    x = (np.arange(W) + 0.5) / W * 2 - 1
+    y = 1 - (np.arange(H) + 0.5) / H * 2
+    return np.meshgrid(x, y)
+
+
+def inside(x0, x1, y0, y1) -> np.ndarray:
+    x, y = centres()
+    return (x > x0) & (x < x1) & (y > y0) & (y < y1)
+
+
+FULL = quads((-1, 1, -1, 1, 0.0, (1, 1, 1, 1), True))
+
+
+# -- blending ----------------------------------------------------------------------------
+
+
+def factor(name: str, s: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """The blend factors, written out from their definitions."""
+    one = np.ones(4)
+    return {
+        "zero": 0 * one,
+        "one": one,
+        "source_color": s,
+        "one_minus_source_color": one - s,
+        "source_alpha": s[3] * one,
+        "one_minus_source_alpha": (1 - s[3]) * one,
+        "destination_color": d,
+        "one_minus_destination_color": one - d,
+        "destination_alpha": d[3] * one,
+        "one_minus_destination_alpha": (1 - d[3]) * one,
+    }[name]
+
+
+EXPECTED_PRESETS = {
+    "opaque": SRC,
+    "alpha": SRC * SRC[3] + DST * (1 - SRC[3]),
+    "additive": SRC * SRC[3] + DST,  # Minko 2012: SRC_ALPHA | ONE
+    "light": DST * SRC,  # ZERO | SRC_COLOR
+    "modulate": SRC * DST + DST * SRC,  # DST_COLOR | SRC_COLOR
+}
+CUSTOM = {
+    "c0": ("one_minus_destination_color", "source_alpha"),
+    "c1": ("destination_alpha", "one_minus_source_color"),
+    "c2": ("src_alpha", "one_minus_dst_alpha"),  # aliases
+    "c3": ("one", "one"),  # Minko 2.3's ADDITIVE
+}
+
+
+@pytest.fixture(scope="module")
+def blended():
+    """Every preset and custom pair: a full-screen quad SRC over DST, one target each,
+    plus two overlapping translucent quads drawn in both orders."""
+    passes = []
+    for name, blending in [*((p, p) for p in EXPECTED_PRESETS), *CUSTOM.items()]:
+        passes.append(
+            js.Pass(
+                FLAT,
+                FULL,
+                target=name,
+                params={"color": SRC},
+                blending=blending,
+                clear=DST,
+                max_layers=1,
+                antialias=False,
+            )
+        )
+    a = (-0.75, 0.25, -0.5, 0.5, 0.0, (0.9, 0.2, 0.1, 0.6), True)
+    b = (-0.25, 0.75, -0.75, 0.25, 0.0, (0.1, 0.3, 0.9, 0.3), True)
+    for name, mesh in (("ab", quads(a, b)), ("ba", quads(b, a))):
+        passes.append(
+            js.Pass(
+                VCOLOR,
+                mesh,
+                target=name,
+                blending="alpha",
+                depth_write=False,
+                clear=DST,
+                max_layers=2,
+                antialias=False,
+            )
+        )
+    _, targets = js.render_passes(passes, SIZE, return_targets=True)
+    return {k: np.asarray(v[0]) for k, v in targets.items()}, a, b
+
+
+@pytest.mark.parametrize("preset", list(EXPECTED_PRESETS))
+def test_blending_preset_matches_its_equation(blended, preset):
+    got = blended[0][preset]
+    np.testing.assert_allclose(
+        got, np.broadcast_to(EXPECTED_PRESETS[preset], got.shape), rtol=0, atol=1e-6
+    )
+
+
+@pytest.mark.parametrize("name", list(CUSTOM))
+def test_custom_factor_pair_matches_its_equation(blended, name):
+    src_f, dst_f = (js._states._factor_name(f) for f in CUSTOM[name])  # type: ignore[attr-defined]
+    want = SRC * factor(src_f, SRC, DST) + DST * factor(dst_f, SRC, DST)
+    got = blended[0][name]
+    np.testing.assert_allclose(got, np.broadcast_to(want, got.shape), rtol=0, atol=1e-6)
+
+
+def _over(s, d):
+    s, d = np.asarray(s, np.float64), np.asarray(d, np.float64)
+    return s * s[3] + d * (1 - s[3])
+
+
+def test_blended_fragments_composite_in_submission_order(blended):
+    targets, a, b = blended
+    in_a, in_b = inside(*a[:4]), inside(*b[:4])
+    assert (in_a & in_b).sum() > 10 and (in_a & ~in_b).sum() > 10 and (in_b & ~in_a).sum() > 10
+    ca, cb = np.array(a[5]), np.array(b[5])
+    for name, first, second in (("ab", ca, cb), ("ba", cb, ca)):
+        want = np.broadcast_to(DST.astype(np.float64), (H, W, 4)).copy()
+        want[in_a & ~in_b] = _over(ca, DST)
+        want[in_b & ~in_a] = _over(cb, DST)
+        want[in_a & in_b] = _over(second, _over(first, DST))
+        np.testing.assert_allclose(targets[name], want, rtol=0, atol=1e-6)
+    # reversing the order changes exactly the overlap, by the predicted amount
+    diff = np.abs(targets["ab"] - targets["ba"]).max(axis=-1) > 1e-4
+    np.testing.assert_array_equal(diff, in_a & in_b)
+
+
+# -- depth tests, depth write, culling, colour mask --------------------------------------
+
+TESTS = ("never", "less", "equal", "greater", "not_equal", "always")
+TEST_FN = {
+    "never": lambda d, b: False,
+    "less": lambda d, b: d < b,
+    "equal": lambda d, b: d == b,
+    "greater": lambda d, b: d > b,
+    "not_equal": lambda d, b: d != b,
+    "always": lambda d, b: True,
+}
+RED, GREEN, BLUE, GREY = (1, 0, 0, 1), (0, 1, 0, 1), (0, 0, 1, 1), (0.5, 0.5, 0.5, 1)
+# A (red) covers x < 0.5 at z = 0 (window depth 0.5). B: top half at z = 0.5 (window
+# 0.75, behind A), bottom half at z = 0 (the same depth as A), both x > -0.5.
+QUAD_A = (-1, 0.5, -1, 1, 0.0)
+QUAD_B1 = (-0.5, 1, 0, 1, 0.5)
+QUAD_B2 = (-0.5, 1, -1, 0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def states():
+    """One render_passes call: each depth test, depth write on / off, each culling mode
+    and two colour masks, each into its own target."""
+    passes = []
+    mesh_a = quads((*QUAD_A, RED, True))
+    mesh_b = quads((*QUAD_B1, GREEN, True), (*QUAD_B2, BLUE, True))
+    for i, test in enumerate(TESTS):
+        passes.append(
+            js.Pass(VCOLOR, mesh_a, target=test, clear=GREY, priority=10 - i, antialias=False)
+        )
+        passes.append(
+            js.Pass(VCOLOR, mesh_b, target=test, depth_test=test, priority=10 - i, antialias=False)
+        )
+    near = quads((-1, 0.25, -1, 1, -0.5, RED, True))
+    far = quads((-1, 1, -1, 1, 0.5, GREEN, True))
+    for write in (True, False):
+        name = f"write_{write}"
+        passes.append(
+            js.Pass(
+                VCOLOR,
+                near,
+                target=name,
+                depth_write=write,
+                clear=GREY,
+                priority=3,
+                antialias=False,
+            )
+        )
+        passes.append(js.Pass(VCOLOR, far, target=name, priority=2, antialias=False))
+    facing = quads((-1, 0, -1, 1, 0.0, RED, True), (0, 1, -1, 1, 0.0, GREEN, False))
+    for culling in ("none", "back", "front"):
+        passes.append(
+            js.Pass(
+                VCOLOR,
+                facing,
+                target=f"cull_{culling}",
+                culling=culling,
+                clear=GREY,
+                antialias=False,
+            )
+        )
+    passes.append(
+        js.Pass(
+            FLAT,
+            FULL,
+            target="mask_opaque",
+            params={"color": SRC},
+            clear=DST,
+            color_mask=(True, False, True, False),
+            antialias=False,
+        )
+    )
+    passes.append(
+        js.Pass(
+            FLAT,
+            FULL,
+            target="mask_alpha",
+            params={"color": SRC},
+            clear=DST,
+            blending="alpha",
+            color_mask=(False, True, False, True),
+            max_layers=1,
+            antialias=False,
+        )
+    )
+    _, targets = js.render_passes(passes, SIZE, return_targets=True)
+    return {k: (np.asarray(v[0]), np.asarray(v[1])) for k, v in targets.items()}
+
+
+@pytest.mark.parametrize("test", TESTS)
+def test_depth_test_function(states, test):
+    color, depth = states[test]
+    fn = TEST_FN[test]
+    in_a = inside(*QUAD_A[:4])
+    want = np.broadcast_to(np.array(GREY, np.float32), (H, W, 4)).copy()
+    want_depth = np.ones((H, W))
+    want[in_a], want_depth[in_a] = RED, 0.5
+    for quad, rgba in ((QUAD_B1, GREEN), (QUAD_B2, BLUE)):
+        frag = 0.5 * quad[4] + 0.5  # window depth of the quad
+        for region, stored in ((inside(*quad[:4]) & in_a, 0.5), (inside(*quad[:4]) & ~in_a, 1.0)):
+            assert region.sum() >= 8
+            if fn(frag, stored):
+                want[region], want_depth[region] = rgba, frag
+    np.testing.assert_array_equal(color, want)
+    np.testing.assert_allclose(depth, want_depth, rtol=0, atol=1e-6)
+
+
+def test_depth_write_on_and_off(states):
+    left = inside(-1, 0.25, -1, 1)
+    on, _ = states["write_True"]
+    off, _ = states["write_False"]
+    np.testing.assert_array_equal(on[left], np.broadcast_to(RED, (left.sum(), 4)))
+    np.testing.assert_array_equal(on[~left], np.broadcast_to(GREEN, ((~left).sum(), 4)))
+    # without depth write the far quad passes LESS against the cleared depth everywhere
+    np.testing.assert_array_equal(off, np.broadcast_to(np.array(GREEN, np.float32), (H, W, 4)))
+
+
+@pytest.mark.parametrize("culling,ccw,cw", [("none", 1, 1), ("back", 1, 0), ("front", 0, 1)])
+def test_culling(states, culling, ccw, cw):
+    color, _ = states[f"cull_{culling}"]
+    left = inside(-1, 0, -1, 1)
+    np.testing.assert_array_equal(
+        color[left], np.broadcast_to(RED if ccw else GREY, (left.sum(), 4))
+    )
+    np.testing.assert_array_equal(
+        color[~left], np.broadcast_to(GREEN if cw else GREY, ((~left).sum(), 4))
+    )
+
+
+def test_color_mask(states):
+    opaque, _ = states["mask_opaque"]
+    np.testing.assert_allclose(
+        opaque, np.broadcast_to([SRC[0], DST[1], SRC[2], DST[3]], opaque.shape), atol=1e-7
+    )
+    alpha, _ = states["mask_alpha"]
+    blend = SRC * SRC[3] + DST * (1 - SRC[3])
+    np.testing.assert_allclose(
+        alpha, np.broadcast_to([DST[0], blend[1], DST[2], blend[3]], alpha.shape), atol=1e-6
+    )
+
+
+# -- render to texture -------------------------------------------------------------------
+
+
+def test_render_to_texture_round_trip_equals_the_direct_render():
+    """A lit torus drawn by `render` directly, and drawn into a target that a screen-
+    filling quad copies to the screen with NEAREST filtering (both without antialiasing):
+    equal to 1e-6 (the copy samples each texel at its centre, so it is exact up to the
+    uv interpolation's rounding)."""
+    torus = merge_meshes(
+        [(js.meshes.torus(0.8, 0.3, 12, 8), rotation((1, 0, 0), 1.0), (0.9, 0.6, 0.3))]
+    )
+    cam = js.Camera.look_at(eye=(0.0, 0.5, 3.0))
+    lit = BasicShader((-0.3, -0.5, -1.0), 0.2)
+    bg = (0.1, 0.2, 0.3, 1.0)
+    size = (24, 24)
+    screen_quad = quads((-1, 1, -1, 1, 0.0, (1, 1, 1, 1), True))
+    passes = [
+        js.Pass(lit, torus, cam, target="rt", clear=bg, priority=1, antialias=False),
+        js.Pass(Copy("rt"), screen_quad, antialias=False),
+    ]
+    screen = np.asarray(js.render_passes(passes, size, background=(1, 0, 1, 1)))
+    direct = np.asarray(js.render(lit, torus, cam, size, background=bg, antialias=False))
+    assert (np.abs(direct - np.asarray(bg)).max(-1) > 0.05).sum() > 100  # the torus is there
+    np.testing.assert_allclose(screen, direct, rtol=0, atol=1e-6)
+
+
+# -- shadow mapping ----------------------------------------------------------------------
+
+
+def _polygon_inside(points: np.ndarray, poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(inside, distance to the nearest edge) of (..., 2) points in a convex polygon."""
+    signs, dist = [], []
+    for k in range(len(poly)):
+        a, b = poly[k], poly[(k + 1) % len(poly)]
+        e = b - a
+        cross = e[0] * (points[..., 1] - a[1]) - e[1] * (points[..., 0] - a[0])
+        signs.append(cross)
+        dist.append(np.abs(cross) / np.linalg.norm(e))
+    signs = np.stack(signs)
+    return (signs > 0).all(0) | (signs < 0).all(0), np.min(dist, axis=0)
+
+
+def horizontal_quad(x0, x1, z0, z1, y, up: bool = True) -> js.Mesh:
+    """The rectangle [x0, x1] x [z0, z1] at height y, facing +y (or -y)."""
+    pos = np.array([[x0, y, z0], [x1, y, z0], [x0, y, z1], [x1, y, z1]], np.float32)
+    tri = np.array([[0, 2, 3], [0, 3, 1]])
+    normal = [0.0, 1.0 if up else -1.0, 0.0]
+    return js.Mesh(pos, tri if up else tri[:, ::-1], normals=np.tile(normal, (4, 1)))
+
+
+@pytest.mark.parametrize("quality", ["hard", "medium"])
+def test_shadow_map_darkens_exactly_the_projected_occluder(quality):
+    """A horizontal square at height 1 above the ground, facing down (so the default
+    FRONT-culled depth pass stores it, and the camera above does not see it), a
+    directional light at an angle, an orthographic camera looking straight down.
+
+    Expected in NumPy, independently of the shaders: the occluder's corners projected into
+    the light's map (its orthographic view, snapped to the rasterizer's 1/16-texel grid)
+    give the covered texels (centre inside the projected quad); a ground pixel's point
+    projected into the map falls in a texel; with NEAREST sampling it is lit iff that
+    texel is not covered, and with PCF the lit
+    fraction is the mean over the quality's offsets (clamped at the map's border). Ground
+    points outside the map are lit; the ground itself never shadows itself (no acne)."""
+    light = np.array([0.47, -1.0, 0.29])
+    width_l, n_map, size = 6.0, 16, (32, 32)
+    fx = ShadowMapping(quality=quality, map_size=n_map)
+    ambient, diffuse = 0.3, 0.8
+    params = {
+        "light direction": light,
+        "light spin": 0.0,
+        "shadow width": width_l,
+        "shadow max z": 40.0,
+        "ambient": ambient,
+        "light diffuse": diffuse,
+    }
+    x0, x1, z0, z1, h = -0.73, 0.52, -0.61, 0.43, 1.0
+    ground_rgb = (0.8, 0.8, 0.8)
+    scene = merge_meshes(
+        [
+            (horizontal_quad(x0, x1, z0, z1, h, up=False), None, (0.9, 0.2, 0.2)),
+            (horizontal_quad(-4, 4, -4, 4, 0.0), None, ground_rgb),
+        ]
+    )
+    width_c = 6.0
+    cam = js.Camera.orthographic(eye=(0, 10, 0), target=(0, 0, 0), up=(0, 0, -1), width=width_c)
+    img = np.asarray(js.render_passes(fx.passes(scene, scene, cam, params, antialias=False), size))
+
+    # NumPy: the light's basis and the map position (in texels) of world points
+    f = light / np.linalg.norm(light)
+    s = np.cross(f, [0.0, 1.0, 0.0])
+    s /= np.linalg.norm(s)
+    u = np.cross(s, f)
+
+    def texels(p):
+        return np.stack([0.5 + p @ s / width_l, 0.5 - p @ u / width_l], -1) * n_map
+
+    corners = np.array([[x0, h, z0], [x1, h, z0], [x1, h, z1], [x0, h, z1]])
+    tc = np.stack(np.meshgrid(np.arange(n_map) + 0.5, np.arange(n_map) + 0.5), -1)  # (x, y)
+    # the rasterizer snaps window positions to 1/16 texel (jaxshade._raster.SUBPIXEL)
+    corner_t = texels(corners) * 16.0
+    assert (np.abs(corner_t - np.floor(corner_t) - 0.5) > 1e-3).all()  # no rounding tie
+    covered, edge_dist = _polygon_inside(tc, np.round(corner_t) / 16.0)
+    assert covered.sum() >= 6 and edge_dist.min() > 1e-3  # no texel centre on an edge
+    # screen pixel -> ground point (the camera looks down -y; screen up is -z)
+    w, hh = size
+    xn = (np.arange(w) + 0.5) / w * 2 - 1
+    yn = 1 - (np.arange(hh) + 0.5) / hh * 2
+    gx, gz = np.meshgrid(xn * width_c / 2, -yn * width_c / 2)
+    t = texels(np.stack([gx, np.zeros_like(gx), gz], -1))
+    in_map = (t >= 0).all(-1) & (t < n_map).all(-1)
+    ambiguous = (np.abs(t - np.round(t)) < 1e-3).any(-1)  # on a texel border
+    lit = []
+    for ox, oy in fx.offsets:
+        ti = np.clip(np.floor(t + np.array([ox, oy])).astype(int), 0, n_map - 1)
+        lit.append(~covered[ti[..., 1], ti[..., 0]])
+    shadow = np.where(in_map, np.mean(lit, axis=0), 1.0)
+    assert ambiguous.sum() <= 4 and (shadow < 1).sum() >= 12
+
+    lambert = -f @ np.array([0.0, 1.0, 0.0])
+    want = np.array(ground_rgb) * (ambient + diffuse * lambert * shadow[..., None])
+    ok = ~ambiguous
+    np.testing.assert_allclose(img[..., :3][ok], want[ok], rtol=0, atol=1e-5)
+    if quality == "hard":  # the darkened pixels are exactly the expected ones
+        dark = np.abs(img[..., :3] - np.array(ground_rgb) * ambient).max(-1) < 1e-4
+        np.testing.assert_array_equal(dark[ok], (shadow == 0)[ok])
+        assert ((shadow > 0) | (shadow == 0)).all() and set(np.unique(shadow)) <= {0.0, 1.0}
+
+
+# -- gradients across passes -------------------------------------------------------------
+
+
+class Gradient(js.Shader):
+    """First pass: colour (sin(3 k.x u), k.y v^2, k.x k.y, 1) of the screen-filling quad."""
+
+    culling = "none"
+
+    def output_position(self):
+        self._uv = self.vertex_uv
+        return self.float4(self.vertex_position.xyz, 1.0)
+
+    def output_color(self):
+        k = self.get_named_parameter("k", (0.7, 0.4))
+        uv = self.interpolate(self._uv)
+        return self.float4(self.sin(3.0 * k.x * uv.x), k.y * uv.y * uv.y, k.x * k.y, 1.0)
+
+
+class Square(js.Shader):
+    """Second pass: the square of texture "t" (linear filtering) on a smaller quad."""
+
+    culling = "none"
+
+    def output_position(self):
+        self._uv = self.vertex_uv
+        return self.float4(self.vertex_position.xyz, 1.0)
+
+    def output_color(self):
+        t = self.sample_texture(
+            "t", self.interpolate(self._uv) * 0.8 + 0.07, "linear", "none", "clamp"
+        )
+        return self.float4(t.rgb * t.rgb, 1.0)
+
+
+def test_gradient_through_two_passes_matches_central_differences():
+    first, second = Gradient(), Square()
+    small = quads((-0.75, 0.5, -0.5, 0.75, 0.0, (1, 1, 1, 1), True))
+    weights = jnp.asarray(np.random.default_rng(0).uniform(0.5, 1.5, (8, 8, 4)), jnp.float32)
+
+    def loss(k):
+        passes = [
+            js.Pass(
+                first, FULL, target="t", size=(5, 5), params={"k": k}, priority=1, antialias=False
+            ),
+            js.Pass(second, small, antialias=False),
+        ]
+        return jnp.sum(js.render_passes(passes, (8, 8)) * weights)
+
+    k0 = jnp.array([0.7, 0.4])
+    f = jax.jit(jax.value_and_grad(loss))  # one compilation for the gradient and the values
+    grad = np.asarray(f(k0)[1])
+    eps = 1e-2
+    fd = np.array([(f(k0 + eps * e)[0] - f(k0 - eps * e)[0]) / (2 * eps) for e in jnp.eye(2)])
+    assert np.all(np.abs(grad) > 0.1)
+    np.testing.assert_allclose(grad, fd, rtol=2e-3, atol=1e-3)
+
+
+# -- errors ------------------------------------------------------------------------------
+
+
+def test_sampling_a_texture_no_pass_writes_names_it_and_the_passes():
+    p = js.Pass(Copy("nowhere"), FULL, name="copy pass")
+    w = js.Pass(FLAT, FULL, target="elsewhere", name="writer")
+    msg = (
+        "copy pass samples texture 'nowhere', which no earlier pass writes (targets: "
+        "elsewhere) and `textures` does not give"
+    )
+    with pytest.raises(ValueError, match=re.escape(msg)):
+        js.render_passes([w, p], SIZE)
+
+
+def test_a_cycle_or_wrong_priority_is_an_error():
+    reader = js.Pass(Copy("a"), FULL, priority=1, name="reader")
+    writer = js.Pass(FLAT, FULL, target="a", priority=0, name="writer")
+    with pytest.raises(
+        ValueError,
+        match=r"reader samples texture 'a', written by writer, which "
+        r"does not run before it \(a cycle, or the wrong "
+        r"priorities\)",
+    ):
+        js.render_passes([reader, writer], SIZE)
+    x = js.Pass(Copy("y"), FULL, target="x", name="x pass")
+    y = js.Pass(Copy("x"), FULL, target="y", name="y pass")
+    with pytest.raises(ValueError, match=r"x pass samples texture 'y', written by y pass"):
+        js.render_passes([x, y], SIZE)
+
+
+def test_unknown_blend_factor_or_depth_test_lists_the_valid_ones():
+    factors = ", ".join(js._states.FACTORS)  # type: ignore[attr-defined]
+    with pytest.raises(
+        ValueError, match=re.escape(f"unknown blend factor 'sauce'; valid factors: {factors}")
+    ):
+        js.render_passes([js.Pass(FLAT, FULL, blending=("one", "sauce"))], SIZE)
+    with pytest.raises(
+        ValueError,
+        match=r"unknown blending 'glow'; presets: opaque, normal, "
+        r"alpha, additive, light, modulate",
+    ):
+        js.render_passes([js.Pass(FLAT, FULL, blending="glow")], SIZE)
+    with pytest.raises(
+        ValueError,
+        match=r"unknown depth test 'sometimes'; valid tests: never, "
+        r"less, less_equal, equal, greater_equal, greater, "
+        r"not_equal, always",
+    ):
+        js.render_passes([js.Pass(FLAT, FULL, depth_test="sometimes")], SIZE)
+
+
+def test_too_many_blended_layers_raises_instead_of_dropping():
+    a = (-0.75, 0.25, -0.5, 0.5, 0.0, (0.9, 0.2, 0.1, 0.6), True)
+    b = (-0.25, 0.75, -0.75, 0.25, 0.0, (0.1, 0.3, 0.9, 0.3), True)
+    draw = js.Pass(
+        VCOLOR, quads(a, b), blending="alpha", depth_write=False, max_layers=1, antialias=False
+    )
+    with pytest.raises(Exception, match=r"more than max_layers=1 overlapping fragments"):
+        np.asarray(js.render_passes([draw], SIZE))
