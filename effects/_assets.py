@@ -13,6 +13,7 @@ on the arguments. The PNG stores 8-bit straight (not premultiplied) RGBA.
 
 from __future__ import annotations
 
+import functools
 import os
 
 import numpy as np
@@ -180,14 +181,18 @@ def write_explosion(path: str = EXPLOSION_PATH) -> str:
     return path
 
 
+@functools.lru_cache(maxsize=1)
 def load_explosion() -> np.ndarray:
-    """The committed explosion spritesheet (512, 512, 4) float32 RGBA; generated in memory
-    when the asset file is missing."""
+    """The committed explosion spritesheet (512, 512, 4) float32 RGBA, read-only and
+    cached; generated in memory when the asset file is missing."""
     if os.path.exists(EXPLOSION_PATH):
         import jaxshade as js
 
-        return np.asarray(js.load_image(EXPLOSION_PATH), np.float32)
-    return to_uint8(explosion_spritesheet()).astype(np.float32) / 255.0
+        img = np.asarray(js.load_image(EXPLOSION_PATH), np.float32)
+    else:
+        img = to_uint8(explosion_spritesheet()).astype(np.float32) / 255.0
+    img.setflags(write=False)
+    return img
 
 
 if __name__ == "__main__":  # pragma: no cover

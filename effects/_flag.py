@@ -74,6 +74,9 @@ class Flag(Effect):
     WHITE = (1.0, 1.0, 1.0)
     RED = (0.94, 0.25, 0.21)
 
+    def __init__(self):
+        _ = self.program  # built outside any jax trace (see MultiPassEffect.build_programs)
+
     def displacement(self):
         """(height H, dH/dx, dH/dy) of the current vertex (vertex stage)."""
         d = self.DEFAULTS

@@ -92,6 +92,7 @@ class Portal(MultiPassEffect):
     def __init__(self):
         self.scene_shader = BasicShader((-0.5, -1.0, -0.6), 0.3)
         self._scene: js.Mesh | None = None
+        self.build_programs()  # outside any jax trace (see MultiPassEffect.build_programs)
 
     def pass_shaders(self) -> list[js.Shader]:
         return [self.scene_shader]

@@ -110,6 +110,13 @@ class MultiPassEffect(Effect):
     def _all_shaders(self) -> list[js.Shader]:
         return [self, *self.pass_shaders()]
 
+    def build_programs(self) -> None:
+        """Build (and cache) the graphs of every pass now. Effects call it when they are
+        constructed: a graph first built inside a `jax.jit` trace (`jaxshade.animate`
+        vmaps `render_scene`) fails in the compiler's constant folding."""
+        for s in self._all_shaders():
+            _ = s.program
+
     @property
     def parameters(self) -> dict:
         """{name: default} of the named parameters of every pass (main shader first)."""
@@ -274,6 +281,7 @@ class RenderToTexture(TexturedShader, MultiPassEffect):
         self.spin = float(spin)
         self.inner = BasicShader(self.light_direction, self.ambient, (1.0, 0.62, 0.25, 1.0))
         self._teapot: js.Mesh | None = None
+        self.build_programs()  # outside any jax trace (see MultiPassEffect.build_programs)
 
     def __repr__(self) -> str:
         return f"RenderToTexture(target_size={self.target_size})"

@@ -187,6 +187,10 @@ class ShadowMapping(MultiPassEffect):
         self.depth_culling = depth_culling
         self.depth_shader = ShadowDepthShader()
         self._scene: js.Mesh | None = None
+        self.build_programs()  # outside any jax trace (see MultiPassEffect.build_programs)
+
+    def pass_shaders(self) -> list[js.Shader]:
+        return [self.depth_shader]
 
     def __repr__(self) -> str:
         return f"ShadowMapping(quality={self.quality!r}, map_size={self.map_size})"

@@ -173,6 +173,7 @@ class Spritesheet(_SheetMixin, Effect):
         self.rows, self.cols = _check_grid(rows, cols)
         self.texture = texture
         self.blending = blending
+        _ = self.program  # built outside any jax trace (see MultiPassEffect.build_programs)
 
     def __repr__(self) -> str:
         return f"Spritesheet(rows={self.rows}, cols={self.cols}, blending={self.blending!r})"
@@ -368,6 +369,7 @@ class ParticleEffect(_SheetMixin, Effect):
         self.rows, self.cols = _check_grid(rows or self.GRID[0], cols or self.GRID[1])
         self.texture = texture
         self.seed = int(seed)
+        _ = self.program  # built outside any jax trace (see MultiPassEffect.build_programs)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(count={self.count}, blending={self.blending!r})"

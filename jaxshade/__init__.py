@@ -20,6 +20,7 @@ if not _os.path.isdir(_os.path.join(__path__[0], "effects")) and _os.path.isfile
 from . import meshes as meshes, sl as sl  # noqa: E402
 from ._animate import animate as animate  # noqa: E402
 from ._antialias import antialias as antialias  # noqa: E402
+from ._cache import enable_compilation_cache as enable_compilation_cache  # noqa: E402
 from ._camera import Camera as Camera  # noqa: E402
 from ._compile import Program as Program  # noqa: E402
 from ._errors import JaxshadeError as JaxshadeError, ShaderGraphError as ShaderGraphError  # noqa: E402

@@ -112,6 +112,9 @@ def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil):
     return jnp.where(a_front[:, None], d_f, d_o), jnp.where(a_front[:, None], d_o, d_f)
 
 
+BLOCK = 64  # neighbour pairs per candidate block
+
+
 def _pairs(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
     """Flat pixel indices (a, b) of every horizontal then vertical neighbour pair."""
     idx = np.arange(h * w, dtype=np.int32).reshape(h, w)
@@ -154,38 +157,50 @@ def antialias(
     flat = color.reshape(-1, n_ch)
     p = pixel_ndc((w, h)).reshape(-1, 2).T  # (2, H*W)
     pa, pb = _pairs(h, w)
-    # Candidates: different triangles, one of which has a silhouette edge.
-    has_sil = jnp.any(sil, axis=1)
-    ia, ib = ids[pa], ids[pb]
-    cand = (ia != ib) & (
-        ((ia >= 0) & has_sil[jnp.maximum(ia, 0)]) | ((ib >= 0) & has_sil[jnp.maximum(ib, 0)])
-    )
+    # Pairs in blocks of BLOCK neighbours; a block is a candidate when one of its pairs
+    # shows two different triangles, one of which has a silhouette edge.
+    pad = (-pa.shape[0]) % BLOCK  # padding pairs join pixel 0 to itself: they blend nothing
+    pa = np.concatenate([pa, np.zeros(pad, np.int32)]).reshape(-1, BLOCK)
+    pb = np.concatenate([pb, np.zeros(pad, np.int32)]).reshape(-1, BLOCK)
+    n_blocks = pa.shape[0]
+    # Per pixel, then per pair with shifted slices (in the order of `_pairs`).
+    id2 = rast.tri_id
+    on_sil = (id2 >= 0) & jnp.any(sil, axis=1)[jnp.maximum(id2, 0)]
+    cand_h = (id2[:, :-1] != id2[:, 1:]) & (on_sil[:, :-1] | on_sil[:, 1:])
+    cand_v = (id2[:-1] != id2[1:]) & (on_sil[:-1] | on_sil[1:])
+    cand = jnp.concatenate([cand_h.reshape(-1), cand_v.reshape(-1), jnp.zeros(pad, bool)])
+    block_cand = jnp.any(cand.reshape(n_blocks, BLOCK), axis=1)  # (n_blocks,)
     cap = int(capacity) if capacity is not None else 16 * (w + h)
-    cap = max(1, min(cap, pa.shape[0]))
-    pa_j, pb_j = jnp.asarray(pa), jnp.asarray(pb)
-    rank = jnp.cumsum(cand) - 1  # position of each candidate in the candidate list
+    cap = max(1, min(-(-cap // BLOCK), n_blocks))  # in blocks
+    rank = jnp.cumsum(block_cand) - 1
     n_cand = rank[-1] + 1
+    pa_j, pb_j = jnp.asarray(pa), jnp.asarray(pb)
 
     def chunk(k, delta):
-        # Candidates number k*cap .. (k+1)*cap - 1 (usually all of them in chunk 0).
-        mine = cand & (rank >= k * cap) & (rank < (k + 1) * cap)
+        # Candidate blocks number k*cap .. (k+1)*cap - 1 (usually all of them: k = 0).
+        mine = block_cand & (rank >= k * cap) & (rank < (k + 1) * cap)
         (sel,) = jnp.nonzero(mine, size=cap, fill_value=0)
-        # Padding entries (pixel 0 with itself) have equal ids, so they blend nothing.
-        valid = jnp.arange(cap) < jnp.sum(mine)
-        sa = jnp.where(valid, pa_j[sel], 0)
-        sb = jnp.where(valid, pb_j[sel], 0)
+        valid = (jnp.arange(cap) < jnp.sum(mine))[:, None]
+        sa = jnp.where(valid, pa_j[sel], 0).reshape(-1)
+        sb = jnp.where(valid, pb_j[sel], 0).reshape(-1)
         da, db = _blend_pairs(flat[sa], flat[sb], ids[sa], ids[sb], dep[sa], dep[sb],
                               p[:, sa], p[:, sb], lines, sil)  # fmt: skip
         return delta.at[sa].add(da).at[sb].add(db)
 
-    # Chunks of candidates until all are done: nothing is dropped, however long the
-    # outline. A static-length scan whose idle chunks cost one test (`lax.cond`), so that
-    # reverse-mode AD works (a dynamic-length loop would not transpose).
-    n_chunks = -(-pa.shape[0] // cap)
+    # Chunks until every candidate is done: nothing is dropped, however long the
+    # outline. The first chunk (usually all of them) always runs; the others are a
+    # static-length scan of `lax.cond`s (reverse-mode AD cannot go through a loop of
+    # dynamic length), entered only when there are more candidates than one chunk.
+    delta = chunk(0, jnp.zeros_like(flat))
+    n_chunks = -(-n_blocks // cap)
+    if n_chunks > 1:
 
-    def body(delta, k):
-        delta = jax.lax.cond(k * cap < n_cand, lambda d: chunk(k, d), lambda d: d, delta)
-        return delta, None
+        def body(delta, k):
+            delta = jax.lax.cond(k * cap < n_cand, lambda d: chunk(k, d), lambda d: d, delta)
+            return delta, None
 
-    delta, _ = jax.lax.scan(body, jnp.zeros_like(flat), jnp.arange(n_chunks))
+        def more(delta):
+            return jax.lax.scan(body, delta, jnp.arange(1, n_chunks))[0]
+
+        delta = jax.lax.cond(n_cand > cap, more, lambda d: d, delta)
     return (flat + delta).reshape(color.shape)

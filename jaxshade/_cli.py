@@ -264,6 +264,10 @@ COMMANDS = {
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if not os.environ.get("JAXSHADE_NO_CACHE") and args.command != "bench":
+        from ._cache import enable_compilation_cache
+
+        enable_compilation_cache()  # a second run of the same effect skips compilation
     try:
         return COMMANDS[args.command](args)
     except UsageError as e:

@@ -359,21 +359,24 @@ def _layers(d: _Draw, step, carry, depth_of):
     with jax.enable_x64(True):
         after0 = jnp.zeros((n_pix,), jnp.uint64)
 
+    last = d.st.max_layers  # layer index `last` only checks that nothing is left
+
     def layer(args):
-        carry, after = args
+        carry, after, k = args
         tri_id, dep, keys = d.raster(depth=depth_of(carry), after=after, order_only=order_only)
-        return step(carry, tri_id, dep), next_after(keys), jnp.any(tri_id >= 0)
+        found = jnp.any(tri_id >= 0)
+        carry = jax.lax.cond(k < last, lambda c: step(c, tri_id, dep), lambda c: c, carry)
+        return carry, next_after(keys), found, found & (k == last)
 
-    def body(state, _):
-        carry, after, live = state
-        skip = lambda a: (a[0], a[1], jnp.bool_(False))
-        return jax.lax.cond(live, layer, skip, (carry, after)), None
+    def body(state, k):
+        carry, after, live, overflow = state
+        skip = lambda a: (a[0], a[1], jnp.bool_(False), jnp.bool_(False))
+        carry, after, live, over = jax.lax.cond(live, layer, skip, (carry, after, k))
+        return (carry, after, live, overflow | over), None
 
-    init = (carry, after0, jnp.bool_(True))
-    (carry, after, live), _ = jax.lax.scan(body, init, None, length=d.st.max_layers)
-    tri_id, _, _ = d.raster(depth=depth_of(carry), after=after, order_only=order_only)
-    more = live & jnp.any(tri_id >= 0)
-    return eqx.error_if(carry, more, _TOO_MANY_LAYERS.format(d.st.max_layers))
+    init = (carry, after0, jnp.bool_(True), jnp.bool_(False))
+    (carry, _, _, overflow), _ = jax.lax.scan(body, init, jnp.arange(last + 1))
+    return eqx.error_if(carry, overflow, _TOO_MANY_LAYERS.format(d.st.max_layers))
 
 
 _TOO_MANY_LAYERS = (
