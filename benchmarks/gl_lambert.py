@@ -163,9 +163,10 @@ class GLLambert:
         ctx.depth_func = "<"
         # GL reads matrices column-major: the bytes of the transpose of a row-major array.
         m = np.asarray(mvp, np.float32).reshape(4, 4)
-        self.prog["u_mvp"].write(np.ascontiguousarray(m.T).tobytes())  # type: ignore[union-attr]
-        self.prog["u_light"].value = tuple(float(x) for x in np.ravel(light)[:3])  # type: ignore[union-attr]
-        self.prog["u_diffuse"].value = tuple(float(x) for x in np.ravel(diffuse)[:4])  # type: ignore[union-attr]
+        uniforms: Any = self.prog  # moderngl's members are Uniform | Attribute | ...
+        uniforms["u_mvp"].write(np.ascontiguousarray(m.T).tobytes())
+        uniforms["u_light"].value = tuple(float(x) for x in np.ravel(light)[:3])
+        uniforms["u_diffuse"].value = tuple(float(x) for x in np.ravel(diffuse)[:4])
         self.fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
         self.vao.render(mgl.TRIANGLES)
 

@@ -5,7 +5,7 @@ Minko's spritesheet example (minko.md section 2.1) loads an artist's `explosion.
 image; it generates its own with value-noise fbm, committed as the asset
 ``effects/assets/explosion.png`` and regenerable bit for bit::
 
-    python -m jaxshade.effects._assets          # rewrites effects/assets/explosion.png
+    python -c "from jaxshade.effects import _assets; _assets.write_explosion()"
 
 Everything here is NumPy (float64) with a seeded generator, so the output depends only
 on the arguments. The PNG stores 8-bit straight (not premultiplied) RGBA.
@@ -121,7 +121,7 @@ def explosion_frame(p: np.ndarray, q: np.ndarray, t: np.ndarray, seed: int) -> n
     smoke = 0.16 + 0.24 * n
     cool = np.clip((t - 0.3) / 0.7, 0.0, 1.0) * (1.0 - temperature)
     rgb = rgb * (1.0 - cool[..., None]) + smoke[..., None] * cool[..., None]
-    alpha = density * (1.0 - t**4) * (1.0 - 0.35 * t)
+    alpha = density * (1.0 - 0.92 * t**4) * (1.0 - 0.35 * t)  # a faint puff remains
     # the sprite vanishes before the frame's border, so linear filtering never bleeds
     window = np.clip((0.98 - r) / 0.2, 0.0, 1.0)
     alpha = np.clip(alpha * window * window, 0.0, 1.0)

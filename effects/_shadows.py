@@ -44,16 +44,19 @@ distance`` / map size texels):
 
 This is the evident intent of Minko's code; as written, Minko's third block runs for
 every non-hard quality (so low used 17 samples, medium and high 21). The result is the
-plain average of the tests (jaxshade's choice): Minko's (1 + sum) / (2 n + 1) counts
-one extra, always-lit sample, so its umbra never reaches 0.
+plain average of the tests, centre included (jaxshade's choice). Minko's
+(1 + sum) / (2 n + 1), n the number of float4 uv registers (two samples each), adds 1 to
+the 2n tests: read literally, an always-lit extra sample, so its umbra never reaches 0.
 
 Bias. Minko 2012's default 1/256/256 (about 1.5e-5 in depth, 0.015 world units with
 maxZ 1000) is kept: it is enough at float32 because the depth pass culls FRONT faces
 (Minko 1's `DepthPass` did too; Minko 2 used the mesh's culling), so a lit surface is
-compared with the far side of its own object, never with itself: no shadow acne, no
-dependence on the surface's slope. With ``depth_culling="back"`` (Minko 2's) a
-slope-dependent bias of about 2 texels * tan(angle) / maxZ is needed instead (Minko
-2011's 1/100 would do here); see the tests.
+compared with the far side of its own object, never with itself: no shadow acne and no
+dependence on the surface's slope. Measured on the default scene at 128 x 128 against
+the front-culled image: with ``depth_culling="back"`` (Minko 2's) the same bias leaves
+acne on the ground (434 of 16384 pixels differ by more than 0.05), a bias of 1e-4 (0.1
+world units) removes it (36 differ, along the contact), and Minko 2011's 1/100 (10 world
+units at maxZ 1000) detaches and erases the shadows (511 differ).
 """
 
 from __future__ import annotations
@@ -164,7 +167,7 @@ class ShadowMapping(MultiPassEffect):
     - ``shadow width`` (float, 20): the light's view volume edge, world units (Minko).
     - ``shadow max z`` (float, 1000): the light's depth range, world units (Minko).
     - ``sampling distance`` (float, 1): PCF offset unit in texels (Minko's
-      ``shadowMapSamplingDistance``).
+      ``shadowMapSamplingDistance``); declared by the PCF qualities only.
     - ``ambient`` (float, 0.3) and ``light diffuse`` (float, 0.8): jaxshade's choices.
     - ``diffuse color`` (float4, (1, 1, 1, 1)): multiplies the vertex colours (the
       scene's teapot is orange, its ground grey).

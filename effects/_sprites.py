@@ -11,7 +11,8 @@ Minko", April 2012; minko.md section 2.1) line by line:
   p = float4(0, 0, 0, 1) x localToView; p.xy += XY; out = p x projection;
 * fragment stage: frame = floor(frame id); offset = (mod(frame, 5), floor(frame / 5));
   uv = (offset + 0.5 + XY) / 5; color = sampleTexture(diffuseMap, uv) (LINEAR, mip
-  LINEAR, CLAMP);
+  LINEAR, CLAMP). jaxshade wraps any frame id modulo 25 and flips v (0.5 - y), see
+  `sheet_uv`;
 * blending ADDITIVE (Minko 2012's SRC_ALPHA | ONE, added to the example in June 2012).
 
 The particle effects (`particles`, `explosion`, `fog`) draw many such billboards in one
@@ -111,10 +112,15 @@ class _SheetMixin:
     def sheet_sample(self, frame, corner):
         """Sample "diffuseMap" at frame id `frame` (an integer-valued float, fragment or
         uniform stage) and the interpolated corner (float2, fragment stage)."""
-        frames = float(self.rows * self.cols)
-        k = self.modulo(frame, frames)  # wraps: -1 is the last frame
-        col = self.floor(self.add(self.modulo(k, float(self.cols)), 0.5))
-        row = self.floor(self.add(self.divide(k, float(self.cols)), 0.5 / self.cols))
+        # Minko: offset = (modulo(frame, 5), floor(frame / 5)). Written with floor and
+        # exact subtractions instead: for an integer-valued frame, (frame + 0.5) / cols is
+        # never within 0.5 / cols of an integer, so the floors cannot round the wrong way
+        # (modulo's division can: 4.9999995 mod 5 is not 0), and wrapping the row modulo
+        # rows wraps the frame id modulo rows * cols (-1 is the last frame).
+        cols, rows = float(self.cols), float(self.rows)
+        line = self.floor(self.divide(self.add(frame, 0.5), cols))  # unwrapped row
+        col = self.subtract(frame, self.multiply(line, cols))
+        row = self.subtract(line, self.multiply(self.floor(self.divide(line + 0.5, rows)), rows))
         local = self.add(self.multiply(corner, self.float2(1.0, -1.0)), 0.5)
         uv = self.divide(self.add(self.float2(col, row), local), self.float2(self.cols, self.rows))
         return self.sample_texture("diffuseMap", uv, "linear", "linear", "clamp")
@@ -151,7 +157,8 @@ class Spritesheet(_SheetMixin, Effect):
 
     Named parameters:
 
-    - ``frame`` (float, 0): the frame id (Minko's ``spritesheetFrameId``).
+    - ``frame`` (float, 0): the frame id (Minko's ``spritesheetFrameId``, whose shader
+      default was 1; 0 here, so that `time` alone plays frames 0 to 24).
     - ``frame rate`` (float, 25): frames per second added by `time`. The frame shown is
       floor(frame + frame rate * time) modulo rows * cols, so with frame 0 it is
       floor(fractional(time) * 25), Minko's timeline (frames 0 to 24 over one second);

@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import functools
 import importlib.util
 import json
 import math
@@ -268,8 +269,9 @@ def _cel_setup() -> EffectSetup:
 
     from jaxshade import effects
 
-    shader = effects.get("cel-shading")
-    params = {k: np.atleast_1d(np.asarray(v, np.float32)) for k, v in shader.parameters.items()}
+    defaults = effects.get("cel-shading").parameters  # a throwaway instance builds its graph
+    shader = effects.get("cel-shading")  # so that the first render builds this one's
+    params = {k: np.atleast_1d(np.asarray(v, np.float32)) for k, v in defaults.items()}
     params = {k: v.reshape(()) if v.size == 1 else v for k, v in params.items()}
     target = dict(params)
     target["thickness"] = np.asarray(params["thickness"] * 1.25, np.float32)
@@ -535,30 +537,88 @@ def worker_batch(spec: dict) -> dict:
 
 
 def worker_first_call(spec: dict) -> dict:
-    """The first `render` of a registered effect in a fresh process, at size x size."""
+    """The first frame of a registered effect in a fresh process, at size x size.
+
+    Single-pass effects render the standard icosphere (20k) when it has the vertex
+    components they read, else their default mesh; multi-pass effects (those with a
+    `render_scene` method, as `jaxshade render` uses) render their own scene.
+    """
     import jaxshade as js
     from jaxshade import effects
 
     size = int(spec["size"])
     probe = effects.get(spec["effect"])  # a throwaway instance: its graph is built here
     res: dict[str, Any] = {}
-    mesh = probe.prepare_mesh(standard_mesh(BATCH_TRIANGLES))
-    have = mesh.components()
-    if all(name in have for name, _, _ in probe.program.attributes):
-        cam, res["mesh"] = standard_camera(), f"icosphere ({BATCH_TRIANGLES} triangles)"
-    else:  # e.g. vertex-color needs colours the icosphere lacks
+    kw = dict(probe.render_kwargs())
+    effect = effects.get(spec["effect"])  # a fresh instance: the first frame builds its graph
+    if hasattr(probe, "render_scene"):
         mesh = probe.prepare_mesh(probe.default_mesh())
-        cam, res["mesh"] = probe.default_camera(), f"default ({mesh.num_triangles} triangles)"
-    effect = effects.get(spec["effect"])  # a fresh instance: the first call builds its graph
-    kw = dict(effect.render_kwargs())
-    res["first_call_s"] = clock(lambda: js.render(effect, mesh, cam, (size, size), **kw))
-    res["second_call_s"] = clock(lambda: js.render(effect, mesh, cam, (size, size), **kw))
+        res["mesh"] = f"own scene (render_scene; {mesh.num_triangles} triangles)"
+        t = kw.get("time", 0.0)
+        frame = lambda: effect.render_scene((size, size), params={}, mesh=mesh, time=t)
+    else:
+        mesh = probe.prepare_mesh(standard_mesh(BATCH_TRIANGLES))
+        have = mesh.components()
+        if all(name in have for name, _, _ in probe.program.attributes):
+            cam, res["mesh"] = standard_camera(), f"icosphere ({BATCH_TRIANGLES} triangles)"
+        else:  # e.g. vertex-color needs colours the icosphere lacks
+            mesh = probe.prepare_mesh(probe.default_mesh())
+            cam = probe.default_camera()
+            res["mesh"] = f"default ({mesh.num_triangles} triangles)"
+        frame = lambda: js.render(effect, mesh, cam, (size, size), **kw)
+    res["first_call_s"] = clock(frame)
+    res["second_call_s"] = clock(frame)
     res["rss_mb"] = rss_mb()
     return res
 
 
+LINEARITY_CONFIGS = ((1280, 512), (20480, 512), (81920, 512), (20480, 256), (20480, 1024))
+
+
+def worker_linearity(spec: dict) -> dict:
+    """Lambert forward frames of several (triangles, size) configurations, interleaved in
+    one process, so that their ratios are measured under the same machine conditions.
+
+    Returns the time summaries keyed "T@S" and `pairs`: for each (a, b) of consecutive
+    configurations along one axis, the median per-round ratio t(b) / t(a).
+    """
+    import jaxshade as js
+
+    rounds = int(spec["rounds"])
+    configs = [tuple(c) for c in spec.get("configs", LINEARITY_CONFIGS)]
+    shader, cam = lambert_shader(), standard_camera()
+    fns: dict[str, Callable[[], Any]] = {}
+    for n_tri, size in configs:
+        mesh = standard_mesh(n_tri)
+        fns[f"{n_tri}@{size}"] = lambda m=mesh, s=size: js.render(shader, m, cam, (s, s))
+    first = {k: clock(f) for k, f in fns.items()}
+    samples = interleaved(fns, rounds, warmup=1)
+    pairs = []
+    for kind, fixed_index in (("triangles", 1), ("pixels", 0)):
+        for fixed in sorted({c[fixed_index] for c in configs}):
+            line = sorted(c for c in configs if c[fixed_index] == fixed)
+            if kind == "pixels":
+                line = sorted(line, key=lambda c: c[1])
+            for a, b in zip(line, line[1:], strict=False):
+                ka, kb = f"{a[0]}@{a[1]}", f"{b[0]}@{b[1]}"
+                x1, x2 = (a[0], b[0]) if kind == "triangles" else (a[1] ** 2, b[1] ** 2)
+                pairs.append(
+                    {"kind": kind, "fixed": f"{fixed}²" if kind == "triangles" else f"{fixed} tris",
+                     "from": x1, "to": x2, "ratio": paired_ratio(samples[kb], samples[ka])}
+                )  # fmt: skip
+    return {
+        "first_call_s": first,
+        "times": {k: summary(v) for k, v in samples.items()},
+        "pairs": pairs,
+        "rss_mb": rss_mb(),
+    }
+
+
 # --------------------------------------------------------------------------------------
 # Adversarial scenes: clip-space (pos, tri) with a culling mode
+
+
+CullingMode = Literal["back", "front", "none"]
 
 
 @dataclass
@@ -568,7 +628,7 @@ class Scene:
     name: str
     pos: np.ndarray
     tri: np.ndarray
-    culling: Literal["back", "front", "none"]
+    culling: CullingMode
     note: str
     ambiguous_edges: bool = False  # near-plane intersections: allow 1/8-pixel edge cases
 
@@ -596,10 +656,10 @@ def _soup(rng, xy: np.ndarray, size) -> tuple[np.ndarray, np.ndarray]:
 
 
 def scene_fullscreen(size: int, seed: int = 0) -> Scene:
-    """One triangle whose interior contains the whole screen."""
+    """One (front-facing) triangle whose interior contains the whole screen."""
     del seed
     pos = np.array([[-1, -1, 0.2, 1], [3, -1, 0.2, 1], [-1, 3, 0.2, 1]], np.float32)
-    return Scene("fullscreen", pos, np.array([[0, 1, 2]], np.int32), "back", "1 triangle")
+    return Scene("fullscreen", pos, np.array([[0, 1, 2]], np.int32), "none", "1 triangle")
 
 
 def scene_subpixel(size: int, n: int | None = None, seed: int = 0) -> Scene:
@@ -680,6 +740,25 @@ ADVERSARIAL: dict[str, Callable[..., Scene]] = {
 }
 
 
+def pad_scene(scene: Scene, n_vert: int, n_tri: int) -> Scene:
+    """`scene` with degenerate triangles (three times its first vertex) and copies of that
+    vertex appended up to (n_vert, n_tri): neither rasterizer draws them, and scenes of
+    equal padded shapes share one compiled `rasterize`."""
+    pos = np.concatenate([scene.pos, np.repeat(scene.pos[:1], n_vert - len(scene.pos), 0)])
+    tri = np.concatenate([scene.tri, np.zeros((n_tri - len(scene.tri), 3), np.int32)])
+    return Scene(scene.name, pos, tri, scene.culling, scene.note, scene.ambiguous_edges)
+
+
+@functools.cache
+def _raster_ids(size: int, culling: CullingMode) -> Callable[[Any, Any], Any]:
+    """jit(rasterize(...).tri_id) at size x size, one per (size, culling) in the process."""
+    import jax
+
+    import jaxshade as js
+
+    return jax.jit(lambda p, t: js.rasterize(p, t, (size, size), culling=culling).tri_id)
+
+
 def check_scene(scene: Scene, size: int) -> dict:
     """Compare `rasterize` with the NumPy reference on `scene` at size x size.
 
@@ -688,15 +767,10 @@ def check_scene(scene: Scene, size: int) -> dict:
     intersections, pixel centres within 1/8 pixel of an edge. Also counts the distinct
     visible triangle ids on both sides and the triangles the reference draws at all.
     """
-    import jax
-
-    import jaxshade as js
-
     ref = load_reference()
     if ref is None:
         return {"scene": scene.name, "skipped": "tests/reference.py not found"}
-    raster = jax.jit(lambda p, t: js.rasterize(p, t, (size, size), culling=scene.culling).tri_id)
-    got = np.asarray(raster(scene.pos, scene.tri))
+    got = np.asarray(_raster_ids(size, scene.culling)(scene.pos, scene.tri))
     want = ref.rasterize_ref(scene.pos, scene.tri, (size, size), scene.culling).tri_id
     allowed = ref.zfight_mask(scene.pos, scene.tri, (size, size), scene.culling)
     if scene.ambiguous_edges:
@@ -726,10 +800,14 @@ def check_scene(scene: Scene, size: int) -> dict:
 def worker_adversarial_check(spec: dict) -> dict:
     """All adversarial correctness checks at a small size, in one process."""
     size = int(spec["size"])
+    scenes = [ADVERSARIAL[name](size) for name in spec.get("scenes", list(ADVERSARIAL))]
+    n_vert = max(len(sc.pos) for sc in scenes)
+    n_tri = max(len(sc.tri) for sc in scenes)
     out = []
-    for name in spec.get("scenes", list(ADVERSARIAL)):
+    for sc in scenes:  # padded to equal shapes: one rasterize compile per culling mode
         t0 = time.perf_counter()
-        row = check_scene(ADVERSARIAL[name](size), size)
+        row = check_scene(pad_scene(sc, n_vert, n_tri), size)
+        row["triangles"] = len(sc.tri)
         row["seconds"] = time.perf_counter() - t0
         out.append(row)
     return {"checks": out}
@@ -778,6 +856,7 @@ WORKERS: dict[str, Callable[[dict], dict]] = {
     "first-call": worker_first_call,
     "adversarial-check": worker_adversarial_check,
     "adversarial-time": worker_adversarial_time,
+    "linearity": worker_linearity,
 }
 
 
@@ -891,6 +970,10 @@ def plan(quick: bool, sizes: tuple[int, ...], with_cel: bool) -> list[Job]:
     jobs.append(Job("adversarial-check", {"size": CHECK_SIZE}, f"adversarial checks {CHECK_SIZE}²"))
     if quick:
         return jobs
+    configs = [c for c in LINEARITY_CONFIGS if c[1] in sizes]
+    if len(configs) > 1:
+        spec = {"configs": configs, "rounds": rounds}
+        jobs.append(Job("linearity", spec, "linearity (one process)"))
     bsize = BATCH_SIZE if BATCH_SIZE in sizes else max(sizes)
     spec = {"size": bsize, "triangles": BATCH_TRIANGLES, "rounds": rounds, "batch": BATCH}
     jobs.append(Job("batch", spec, f"batch {BATCH} x {bsize}²"))
@@ -920,23 +1003,35 @@ def _fwd_calibrated(cell: dict) -> float:
 
 
 def linearity(results: dict) -> list[dict]:
-    """Cost growth from the forward column: per triangle doubling and per 4x pixels.
+    """Cost growth of the Lambert / cel forward frame: per triangle doubling, per 4x pixels.
 
-    `ratio` is the step of the table (raw medians, taken in different processes), and
-    `calibrated` the same step from the forward times divided, round by round, by the
-    calibration kernel's (which cancels most of the machine's load changes between
-    cells); `per_step` converts the calibrated step to one doubling of T (or 4x P):
-    step ** (log 2 / log(T2 / T1)).
+    Two sources. "in-process" rows come from the `linearity` job (Lambert frames of several
+    configurations interleaved in one process): `ratio` is the median per-round ratio.
+    "table" rows come from the forward column: `ratio` is the step between raw medians
+    (taken in different processes), `calibrated` the step between forward times divided,
+    round by round, by the calibration kernel's (which cancels part of the machine's load
+    changes between cells). `per_step` converts a step to one doubling of T (or 4x P),
+    step ** (log 2 / log(T2 / T1)), from the in-process ratio or the calibrated one.
     """
     rows = []
+    run = results.get("linearity_run")
+    if run and "error" not in run:
+        for pr in run["pairs"]:
+            unit = 2.0 if pr["kind"] == "triangles" else 4.0
+            per = pr["ratio"] ** (math.log(unit) / math.log(pr["to"] / pr["from"]))
+            rows.append(
+                {"source": "in-process", "effect": "lambert", "calibrated": None,
+                 "per_step": per, "limit": unit, **pr}
+            )  # fmt: skip
     cells = _cells(results)
     index = {(c["effect"], c["triangles"], c["size"]): c for c in cells}
 
     def row(effect, kind, fixed, x1, x2, a, b, unit_growth, limit):
         step, cal = _fwd(b) / _fwd(a), _fwd_calibrated(b) / _fwd_calibrated(a)
         per = cal ** (math.log(unit_growth) / math.log(x2 / x1))
-        return {"effect": effect, "kind": kind, "fixed": fixed, "from": x1, "to": x2,
-                "ratio": step, "calibrated": cal, "per_step": per, "limit": limit}  # fmt: skip
+        return {"source": "table", "effect": effect, "kind": kind, "fixed": fixed,
+                "from": x1, "to": x2, "ratio": step, "calibrated": cal, "per_step": per,
+                "limit": limit}  # fmt: skip
 
     for effect in sorted({c["effect"] for c in cells}):
         sizes = sorted({c["size"] for c in cells if c["effect"] == effect})
@@ -1003,15 +1098,16 @@ def targets(results: dict) -> list[dict]:
     v = max((c["rss_mb"] for c in big), default=None)
     add("peak RSS at 80k, 1024², with gradients", "<= 2 GB", v, TARGET_RSS_MB, "MiB")
     lin = linearity(results)
+    source = "in-process" if any(r["source"] == "in-process" for r in lin) else "table"
     for kind, limit, label in (
         ("triangles", 2.0, "time(2T) / time(T), fixed resolution"),
         ("pixels", 4.0, "time(4P) / time(P), fixed triangles"),
     ):
-        rs = [r for r in lin if r["kind"] == kind]
+        rs = [r for r in lin if r["kind"] == kind and r["source"] == source]
         worst = max(rs, key=lambda r: r["per_step"], default=None)
         v = worst["per_step"] if worst else None
         where = (
-            f"worst: {worst['effect']} {_lin_rows({'linearity': [worst]})[0][3]} "
+            f"worst ({source}): {worst['effect']} {_lin_rows({'linearity': [worst]})[0][4]} "
             f"at {worst['fixed']}"
             if worst
             else ""
@@ -1212,13 +1308,15 @@ def _lin_rows(results: dict) -> list[list[str]]:
         return f"{r['from']} -> {r['to']}"
 
     return [
-        [r["effect"], r["kind"], r["fixed"], span(r), _x(r["ratio"]), _x(r["calibrated"]),
-         _x(r["per_step"]) + (" /2T" if r["kind"] == "triangles" else " /4P")]
+        [r["source"], r["effect"], r["kind"], r["fixed"], span(r), _x(r["ratio"]),
+         _x(r["calibrated"]), _x(r["per_step"]) + (" /2T" if r["kind"] == "triangles" else " /4P")]
         for r in results.get("linearity", [])
     ]  # fmt: skip
 
 
-LIN_HEADER = ("effect", "grows", "at", "step", "raw ratio", "calibrated", "per 2T or 4P")
+LIN_HEADER = (
+    "source", "effect", "grows", "at", "step", "ratio", "calibrated", "per 2T or 4P",
+)  # fmt: skip
 
 
 def _target_rows(results: dict) -> list[list[str]]:
@@ -1388,6 +1486,8 @@ def main(
             results["batch"] = {**job.spec, **res}
         elif job.kind == "first-call":
             results["first_calls"].append({**job.spec, **res})
+        elif job.kind == "linearity":
+            results["linearity_run"] = {**job.spec, **res}
         elif job.kind == "adversarial-check":
             results["adversarial_checks"] = res.get("checks", [{"scene": "all", **res}])
         else:
@@ -1404,7 +1504,9 @@ def main(
     if quick:
         notes.append(
             "quick run: 80k triangles, 1024², most cel cells, the batch row, other effects' "
-            "first calls and the adversarial timings are not measured"
+            "first calls and the adversarial timings are not measured; linearity comes from "
+            "the table (cells in separate processes, calibrated), which is noisier than the "
+            "full run's in-process measurement"
         )
     results["notes"] = notes
     try:
@@ -1412,15 +1514,16 @@ def main(
     except OSError:
         results["load_average_end"] = None
     results["wall_s"] = time.perf_counter() - t_start
-    print(format_report(results))
-    print(f"\n{len(jobs)} jobs in {results['wall_s']:.0f} s")
-    if out:
+    if out:  # the files first: a closed stdout must not lose them
         with open(out, "w") as f:
             json.dump(results, f, indent=1)
-        print(f"wrote {out}")
     if markdown:
         write_markdown(results, markdown)
-        print(f"wrote {markdown}")
+    print(format_report(results))
+    print(f"\n{len(jobs)} jobs in {results['wall_s']:.0f} s")
+    for path in (out, markdown):
+        if path:
+            print(f"wrote {path}")
     return 0
 
 

@@ -109,9 +109,11 @@ def _fold(node: Node, args: list[Node]) -> Node | None:
         return None
     if not args or any(a.op != "const" for a in args):
         return None
-    vals = [jnp.asarray(np.array(a.attrs, np.float32)) for a in args]
-    out = _apply(node.op, vals, node.attrs, tau=jnp.float32(_lower.VERTEX_TAU))
-    out = np.asarray(out, np.float32).reshape(-1)
+    # Evaluated eagerly even when the graph is first built inside a jax.jit trace.
+    with jax.ensure_compile_time_eval():
+        vals = [jnp.asarray(np.array(a.attrs, np.float32)) for a in args]
+        out = _apply(node.op, vals, node.attrs, tau=jnp.float32(_lower.VERTEX_TAU))
+        out = np.asarray(out, np.float32).reshape(-1)
     if not np.all(np.isfinite(out)):
         return None
     return Node("const", (), out.size, CONST, tuple(float(x) for x in out), node.site)

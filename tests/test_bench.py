@@ -20,19 +20,20 @@ GL_REASON = _bench.gl_unavailable_reason()
 GL_TOLERANCE = 0.02  # mean |jaxshade - llvmpipe| over interior pixels, RGB in [0, 1]
 
 
-@pytest.mark.parametrize(
-    "scene, size",
-    [
-        (_bench.scene_fullscreen(16), 16),
-        (_bench.scene_subpixel(24, n=800, seed=1), 24),
-        (_bench.scene_one_tile(32, n=400, seed=2), 32),
-        (_bench.scene_near_wall(24, n_side=6, seed=3), 24),
-        (_bench.scene_near_spikes(24, n_side=6, seed=4), 24),
-    ],
-    ids=lambda x: getattr(x, "name", str(x)),
-)
-def test_adversarial_scene_matches_reference(scene, size):
-    row = _bench.check_scene(scene, size)
+SMALL = 24  # every scene padded to the same shapes: one rasterize compile for all
+SCENES = [
+    _bench.scene_fullscreen(SMALL),
+    _bench.scene_subpixel(SMALL, n=500, seed=1),
+    _bench.scene_one_tile(SMALL, n=300, seed=2),
+    _bench.scene_near_wall(SMALL, n_side=6, seed=3),
+    _bench.scene_near_spikes(SMALL, n_side=6, seed=4),
+]
+N_VERT, N_TRI = max(len(s.pos) for s in SCENES), max(len(s.tri) for s in SCENES)
+
+
+@pytest.mark.parametrize("scene", SCENES, ids=lambda s: s.name)
+def test_adversarial_scene_matches_reference(scene):
+    row = _bench.check_scene(_bench.pad_scene(scene, N_VERT, N_TRI), SMALL)
     assert "skipped" not in row
     assert row["mismatch"] == 0, row
     assert row["ids_missing"] == 0, row
@@ -40,6 +41,15 @@ def test_adversarial_scene_matches_reference(scene, size):
     if not scene.name.startswith("near"):  # exact coverage: snap-safe vertices, nothing ambiguous
         assert row["ids_jaxshade"] == row["ids_reference"] > 0
         assert row["ambiguous_differ"] == 0
+
+
+def test_padding_draws_nothing():
+    scene = _bench.scene_one_tile(16, n=50)
+    padded = _bench.pad_scene(scene, len(scene.pos) + 7, 80)
+    assert padded.tri.shape == (80, 3) and padded.pos.shape == (len(scene.pos) + 7, 4)
+    a = _bench.check_scene(scene, 16)
+    b = _bench.check_scene(padded, 16)
+    assert a["ids_reference"] == b["ids_reference"] and b["ok"]
 
 
 @pytest.mark.parametrize("spikes", [False, True])

@@ -52,12 +52,11 @@ def test_unknown_names_exit_2_and_list_valid_ones(args, message, capsys, tmp_pat
 
 def test_demo_renders_every_effect_with_gallery(tmp_path):
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--size", "16x16", "--frames", "2"]) == 0
+    # Animations are checked by test_animate_writes_gif (each costs another compile).
+    assert main(["demo", "--out", str(out), "--size", "16x16", "--frames", "0"]) == 0
     for name in effects.names():
         img = js.load_image(out / f"{name}.png")
         assert img.shape == (16, 16, 4) and np.all(np.isfinite(img))
-        if getattr(effects.get(name), "animated", False):
-            assert (out / f"{name}.gif").exists()
     page = (out / "index.html").read_text()
     assert all(f"{name}.png" in page for name in effects.names())
 

@@ -329,3 +329,17 @@ def test_step_surrogate_forward_exact_and_derivative_box():
     np.testing.assert_allclose(d, np.where(np.abs(np.asarray(x)) < 0.25, 2.0, 0.0))
     f = jax.vmap(jax.grad(lambda v: _lower.floor(v, jnp.float32(0.2))))(jnp.array([0.95, 1.5]))
     np.testing.assert_allclose(f, [5.0, 0.0])
+
+
+def test_graph_first_built_inside_a_jit_trace():
+    """Constant folding runs on the CPU even when the graph is built while tracing."""
+
+    class S(js.Shader):
+        def output_position(self):
+            return self.float4(self.vertex_position.xyz, 1.0)
+
+        def output_color(self):
+            return self.float4(self.float2(0.5, 0.25) * 2.0, 0.0, 1.0)
+
+    img = jax.jit(lambda t: js.render(S(), js.meshes.quad(2.0), size=(8, 8), time=t))(0.0)
+    np.testing.assert_allclose(img[4, 4], [1.0, 0.5, 0.0, 1.0])

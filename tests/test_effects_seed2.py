@@ -86,7 +86,7 @@ def _uv_sheet(n: int = 512) -> np.ndarray:
     return np.stack([u, v, np.zeros_like(u), np.ones_like(u)], -1).astype(np.float32)
 
 
-@pytest.mark.parametrize("frame", [0, 7, 12.7, 24, 25, -1, 31, -26])
+@pytest.mark.parametrize("frame", [0, 5, 7, 10, 12.7, 15, 20, 24, 25, -1, 31, -26, 1e4 + 3])
 def test_spritesheet_samples_the_frame_sub_rectangle(frame):
     fx = _sprites.Spritesheet(texture=_uv_sheet())
     img = np.asarray(fx.render_scene(SIZE, params={"frame": frame}, time=0.7))

@@ -215,3 +215,28 @@ def test_camera_and_shader_type_errors():
         js.render(LAMBERT, SPHERE, CAM, (8, 8), culling="sideways")
     with pytest.raises(ValueError, match="`background` must be RGBA"):
         js.render(LAMBERT, SPHERE, CAM, (8, 8), background=(1, 2))
+
+
+class _Tex(js.Shader):
+    def __init__(self, mip):
+        self.mip = mip
+
+    def output_position(self):
+        self._uv = self.vertex_uv
+        return self.float4(self.vertex_position.xy * 2.0, 0.0, 1.0)
+
+    def output_color(self):
+        return self.sample_texture("checker", self.interpolate(self._uv), filter="nearest",
+                                   mip=self.mip)  # fmt: skip
+
+
+def test_mip_level_chosen_from_screen_derivatives():
+    # 64x64 one-texel checker on a 16x16 screen: 4 texels per pixel -> level 2 (4x4 boxes).
+    ij = np.add.outer(np.arange(64), np.arange(64)) % 2
+    checker = np.repeat(ij[..., None].astype(np.float32), 3, axis=-1)
+    quad = js.meshes.quad(1.0)
+    kw = dict(size=(16, 16), textures={"checker": checker}, antialias=False, culling="none")
+    flat = np.asarray(js.render(_Tex("none"), quad, CAM, **kw))[..., 0]
+    mip = np.asarray(js.render(_Tex("nearest"), quad, CAM, **kw))[..., 0]
+    assert set(np.unique(flat)) <= {0.0, 1.0}  # no mipmaps: raw texels
+    np.testing.assert_allclose(mip, 0.5, atol=1e-6)  # level 2 averages the 4x4 checks

@@ -388,8 +388,8 @@ def _polygon_inside(points: np.ndarray, poly: np.ndarray) -> tuple[np.ndarray, n
         cross = e[0] * (points[..., 1] - a[1]) - e[1] * (points[..., 0] - a[0])
         signs.append(cross)
         dist.append(np.abs(cross) / np.linalg.norm(e))
-    signs = np.stack(signs)
-    return (signs > 0).all(0) | (signs < 0).all(0), np.min(dist, axis=0)
+    sign = np.stack(signs)
+    return np.asarray((sign > 0).all(0) | (sign < 0).all(0)), np.min(dist, axis=0)
 
 
 def horizontal_quad(x0, x1, z0, z1, y, up: bool = True) -> js.Mesh:
@@ -524,7 +524,9 @@ def test_gradient_through_two_passes_matches_central_differences():
             ),
             js.Pass(second, small, antialias=False),
         ]
-        return jnp.sum(js.render_passes(passes, (8, 8)) * weights)
+        img = js.render_passes(passes, (8, 8))
+        assert isinstance(img, jax.Array)
+        return jnp.sum(img * weights)
 
     k0 = jnp.array([0.7, 0.4])
     f = jax.jit(jax.value_and_grad(loss))  # one compilation for the gradient and the values

@@ -1,0 +1,353 @@
+"""Gradient checks of every path, against central finite differences.
+
+- Shading parameters (colours, ambient, light direction): forward and reverse mode
+  against finite differences of the render itself (float32, a loose bound).
+- Parameters that move geometry (cel `thickness`, wave amplitudes, a vertex offset, a
+  2-D translation): the analytic derivative of the normal-resolution image against
+  finite differences of a 4 x 4 supersampled render (16 samples a pixel, box-filtered):
+  the edge-antialiasing pass must give the derivative of the pixel-area average to 15%.
+- Step-like ops (`less_than`, `floor`, `fractional`, `kill`) with a parameter threshold:
+  the forward image is exact; the surrogate derivative matches the supersampled one.
+- Texture sampling with respect to uv and texel values: `js.texture` directly (float64)
+  and through `render`.
+
+Everything is a scalar functional F = sum(W * image[..., :3]) with smooth fixed weights
+W, so a derivative is one number per parameter component. Images are <= 32 x 32.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from shaders import Lambert
+
+import jaxshade as js
+from jaxshade import effects
+
+
+EDGE_RTOL = 0.15  # geometry and step-like ops, against the supersampled render
+SUPER = 4  # samples per pixel per axis of the reference
+
+
+def weights(h: int, w: int) -> jax.Array:
+    """(h, w, 3) smooth positive weights, different per channel."""
+    y, x = np.mgrid[0:h, 0:w] + 0.5
+    base = 1.0 + 0.5 * np.sin(2 * np.pi * x / w) * np.cos(2 * np.pi * y / h)
+    return jnp.asarray(np.stack([base, 0.8 * base, 1.2 - 0.4 * base], -1), jnp.float32)
+
+
+def functional(shader, mesh, camera, size, name, fixed=None, textures=None, **kw):
+    """F(value, s) = sum(W * render(...)[..., :3]) at s x s samples a pixel."""
+    w, h = size
+    wts = weights(h, w)
+    shader.program  # build the graph outside any trace
+
+    def f(value, s=1):
+        params = {**(fixed or {}), name: value}
+        img = js.render(shader, mesh, camera, (w * s, h * s), params, textures, **kw)
+        if s > 1:
+            img = img.reshape(h, s, w, s, 4).mean(axis=(1, 3))
+        return jnp.sum(wts * img[..., :3])
+
+    return f
+
+
+def central_differences(f, x0, h: float) -> np.ndarray:
+    """(n,) central differences of the scalar f at x0 (any shape) along each component."""
+    x0 = jnp.asarray(x0, jnp.float32)
+    fj = jax.jit(f)
+    out = []
+    for i in range(x0.size):
+        e = jnp.zeros(x0.size, jnp.float32).at[i].set(h).reshape(x0.shape)
+        out.append((float(fj(x0 + e)) - float(fj(x0 - e))) / (2 * h))
+    return np.array(out)
+
+
+def both_modes(f, x0) -> tuple[np.ndarray, np.ndarray]:
+    """(forward-mode, reverse-mode) derivatives of the scalar f at x0, flattened."""
+    x0 = jnp.asarray(x0, jnp.float32)
+    fwd = np.asarray(jax.jit(jax.jacfwd(f))(x0)).reshape(-1)
+    rev = np.asarray(jax.jit(jax.grad(f))(x0)).reshape(-1)
+    return fwd, rev
+
+
+def relative_error(got: np.ndarray, want: np.ndarray) -> float:
+    """|got - want| / |want| (vector norms)."""
+    return float(np.linalg.norm(got - want) / np.linalg.norm(want))
+
+
+def check_edge_gradient(f, x0, h: float):
+    """Both modes at normal resolution against the 4x4-supersampled differences."""
+    fwd, rev = both_modes(f, x0)
+    fd = central_differences(lambda v: f(v, SUPER), x0, h)
+    np.testing.assert_allclose(fwd, rev, rtol=1e-4, atol=1e-3 * np.abs(fwd).max())
+    err = relative_error(fwd, fd)
+    assert err <= EDGE_RTOL, f"analytic {fwd}, supersampled differences {fd}: error {err:.3f}"
+
+
+# --------------------------------------------------------------------------------------
+# Shading parameters: smooth in the interior
+
+
+LAMBERT = Lambert()
+SPHERE = js.meshes.icosphere(2)
+CAM = js.Camera.look_at(eye=(0.0, 0.0, 3.0))
+SHADING = {"ambient": 0.15, "diffuse_color": (0.9, 0.6, 0.3, 1.0),
+           "light_direction": (0.6, -0.8, -1.0)}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "name, h", [("ambient", 1e-2), ("diffuse_color", 1e-2), ("light_direction", 1e-2)]
+)
+def test_shading_parameters_match_finite_differences(name, h):
+    fixed = {k: v for k, v in SHADING.items() if k != name}
+    f = functional(LAMBERT, SPHERE, CAM, (24, 24), name, fixed)
+    fwd, rev = both_modes(f, SHADING[name])
+    fd = central_differences(f, SHADING[name], h)
+    np.testing.assert_allclose(fwd, rev, rtol=1e-4, atol=1e-3)
+    # float32 renders: the differences are good to about 1e-3 of the largest component
+    # (light_direction: a few pixels cross the terminator, where saturate has a kink).
+    assert relative_error(fwd, fd) < 2e-2, (fwd, fd)
+
+
+def test_light_direction_jacobian_of_pixels_matches_finite_differences():
+    shader = LAMBERT
+    shader.program
+
+    def pixels(light):
+        p = {**SHADING, "light_direction": light}
+        return js.render(shader, SPHERE, CAM, (16, 16), p)[..., :3].reshape(-1)
+
+    l0 = jnp.asarray(SHADING["light_direction"], jnp.float32)
+    jac = np.asarray(jax.jit(jax.jacfwd(pixels))(l0))  # (768, 3)
+    fj = jax.jit(pixels)
+    h = 1e-2
+    for i in range(3):
+        e = jnp.zeros(3).at[i].set(h)
+        fd = (np.asarray(fj(l0 + e)) - np.asarray(fj(l0 - e))) / (2 * h)
+        # All but the few pixels whose differences straddle the terminator (the kink of
+        # saturate at lambert = 0) agree to float32 accuracy.
+        close = np.abs(fd - jac[:, i]) < 2e-3
+        assert close.mean() > 0.98, (i, np.sort(np.abs(fd - jac[:, i]))[-10:])
+
+
+# --------------------------------------------------------------------------------------
+# Parameters that move geometry: silhouette gradients from the antialiasing pass
+
+
+class Offset(js.Shader):
+    """A flat-coloured mesh translated by the parameter `offset` (float3)."""
+
+    def output_position(self):
+        p = self.vertex_position.xyz + self.param("offset", (0.0, 0.0, 0.0))
+        return self.multiply4x4(self.float4(p, 1.0), self.local_to_screen_matrix)
+
+    def output_color(self):
+        return self.param("color", (1.0, 0.5, 0.25, 1.0))
+
+
+class Shift2D(js.Shader):
+    """A white 2-D shape (clip = XY * 0.6 + `offset`): no perspective, no depth."""
+
+    culling = "none"
+
+    def output_position(self):
+        xy = self.float2(self.get_vertex_attribute("XY")) * 0.6 + self.param("offset", (0.0, 0.0))
+        return self.float4(xy, 0.0, 1.0)
+
+    def output_color(self):
+        return self.float4(1.0, 1.0, 1.0, 1.0)
+
+
+def test_translating_a_triangle_keeps_its_area():
+    # The simplest silhouette gradient: moving a 2-D triangle inside the image leaves the
+    # sum of its pixels (its area) unchanged, so the derivative must be ~0 in both axes.
+    shader, mesh = Shift2D(), js.meshes.triangle()
+    shader.program
+    n = 16
+
+    def area(v):
+        return jnp.sum(js.render(shader, mesh, None, (n, n), {"offset": v})[..., 0])
+
+    fwd, rev = both_modes(area, (0.0371, 0.0583))
+    one_pixel = n / 2  # d(area)/d(offset) of a 1-pixel-wide sliver: pixels per NDC unit
+    assert np.abs(fwd).max() < EDGE_RTOL * one_pixel * 4, fwd  # < 15% of a 4-pixel edge
+    np.testing.assert_allclose(fwd, rev, atol=1e-3)
+
+
+@pytest.mark.parametrize("mesh_name", ["quad", "triangle"])
+def test_2d_translation_matches_supersampled_differences(mesh_name):
+    f = functional(Shift2D(), getattr(js.meshes, mesh_name)(), None, (16, 16), "offset")
+    check_edge_gradient(f, (0.0371, 0.0583), h=0.05)
+
+
+def test_vertex_offset_matches_supersampled_differences():
+    f = functional(Offset(), SPHERE, CAM, (24, 24), "offset")
+    check_edge_gradient(f, (0.1, -0.05, 0.2), h=0.02)
+
+
+def test_cel_thickness_matches_supersampled_differences():
+    cel = effects.get("cel-shading")
+    f = functional(cel, js.meshes.icosphere(3), cel.default_camera(), (32, 32), "thickness",
+                   {"levels": 4}, **cel.render_kwargs())  # fmt: skip
+    check_edge_gradient(f, 0.06, h=0.01)
+
+
+def test_wave_amplitudes_match_supersampled_differences():
+    wv = effects.get("waves", kinds=("directional",) * 3)
+    f = functional(wv, js.meshes.plane(32, 32, size=(4.0, 4.0)), wv.default_camera(), (32, 32),
+                   "amplitude", **wv.render_kwargs())  # fmt: skip
+    check_edge_gradient(f, (0.045, 0.02, 0.03), h=0.004)
+
+
+# --------------------------------------------------------------------------------------
+# Step-like operations with a parameter threshold
+
+
+class Steps(js.Shader):
+    """A full-screen quad (clip = 2 XY) showing one step-like op of u and `threshold`."""
+
+    culling = "none"
+
+    def __init__(self, op: str):
+        self.op = op
+
+    def output_position(self):
+        return self.float4(self.float2(self.get_vertex_attribute("XY")) * 2.0, 0.0, 1.0)
+
+    def output_color(self):
+        u = self.interpolate(self.vertex_uv).x
+        t = self.param("threshold", 0.5)
+        if self.op == "less_than":
+            v = self.less_than(u, t)
+        elif self.op == "floor":
+            v = self.floor(u * 4.0 + t) * 0.25
+        elif self.op == "fractional":
+            v = self.fractional(u * 3.0 + t)
+        else:  # kill: the quad is white where u >= t, the black background elsewhere
+            self.kill(u - t)
+            v = u * 0.0 + 1.0
+        return self.float4(v, v * 0.5, 1.0 - v, 1.0)
+
+
+def _uv(n: int) -> np.ndarray:
+    """(n, n) u of each pixel centre of the full-screen quad, as `Steps` interpolates it."""
+
+    class U(js.Shader):
+        culling = "none"
+
+        def output_position(self):
+            return self.float4(self.float2(self.get_vertex_attribute("XY")) * 2.0, 0.0, 1.0)
+
+        def output_color(self):
+            return self.float4(self.interpolate(self.vertex_uv).x, 0.0, 0.0, 1.0)
+
+    return np.asarray(js.render(U(), js.meshes.quad(), None, (n, n)))[..., 0]
+
+
+def _expected(op: str, u: np.ndarray, t: float) -> np.ndarray:
+    t = np.float32(t)
+    if op == "less_than":
+        v = (u < t).astype(np.float32)
+    elif op == "floor":
+        v = np.floor(u * np.float32(4) + t) * np.float32(0.25)
+    elif op == "fractional":
+        x = u * np.float32(3) + t
+        v = x - np.floor(x)
+    else:
+        v = (u - t >= 0).astype(np.float32)
+        return np.stack([v, v * 0.5, 0 * v, np.ones_like(v)], -1)  # killed: background
+    return np.stack([v, v * 0.5, 1 - v, np.ones_like(v)], -1)
+
+
+STEP_T = {"less_than": 0.4119, "floor": 0.2331, "fractional": 0.1267, "kill": 0.5913}
+
+
+@pytest.mark.parametrize("op", ["less_than", "floor", "fractional", "kill"])
+def test_step_like_op_forward_is_exact(op):
+    n, t = 24, STEP_T[op]
+    u = _uv(n)
+    img = np.asarray(js.render(Steps(op), js.meshes.quad(), None, (n, n), {"threshold": t}))
+    want = _expected(op, u, t)
+    np.testing.assert_allclose(img, want, atol=1e-6)
+
+
+@pytest.mark.parametrize("op", ["less_than", "floor", "fractional", "kill"])
+def test_step_like_op_derivative_matches_supersampled_differences(op):
+    f = functional(Steps(op), js.meshes.quad(), None, (24, 24), "threshold")
+    check_edge_gradient(f, STEP_T[op], h=0.02)
+
+
+# --------------------------------------------------------------------------------------
+# Textures
+
+
+def _texture(h: int = 5, w: int = 7) -> np.ndarray:
+    rng = np.random.default_rng(3)
+    return rng.uniform(0.0, 1.0, (h, w, 4))
+
+
+def test_texture_sampling_gradients_in_float64():
+    with jax.enable_x64(True):
+        tex = jnp.asarray(_texture(), jnp.float64)
+        uv = jnp.asarray(np.random.default_rng(4).uniform(0.05, 0.95, (12, 2)), jnp.float64)
+        wts = jnp.asarray(np.random.default_rng(5).uniform(0.5, 1.5, (12, 4)), jnp.float64)
+
+        def f(uv, tex):
+            return jnp.sum(wts * js.texture(tex, uv, filter="linear", wrap="repeat"))
+
+        assert f(uv, tex).dtype == jnp.float64
+        g_uv = np.asarray(jax.jacfwd(f, argnums=0)(uv, tex))
+        r_uv, r_tex = (np.asarray(g) for g in jax.grad(f, argnums=(0, 1))(uv, tex))
+        h = 1e-6
+        fd_uv = np.zeros_like(g_uv)
+        for i, j in np.ndindex(*uv.shape):
+            e = jnp.zeros_like(uv).at[i, j].set(h)
+            fd_uv[i, j] = (f(uv + e, tex) - f(uv - e, tex)) / (2 * h)
+        np.testing.assert_allclose(g_uv, fd_uv, rtol=1e-3, atol=1e-6)
+        np.testing.assert_allclose(r_uv, fd_uv, rtol=1e-3, atol=1e-6)
+        # texels: the sample is linear in them, so a central difference is exact
+        fj = jax.jit(f)
+        fd_tex = np.zeros_like(r_tex)
+        for idx in np.ndindex(*tex.shape):
+            e = jnp.zeros_like(tex).at[idx].set(h)
+            fd_tex[idx] = (fj(uv, tex + e) - fj(uv, tex - e)) / (2 * h)
+        np.testing.assert_allclose(r_tex, fd_tex, rtol=1e-6, atol=1e-8)
+
+
+class Textured(js.Shader):
+    """A full-screen quad sampling texture "tex" at uv + `shift` (bilinear, repeat)."""
+
+    culling = "none"
+
+    def output_position(self):
+        return self.float4(self.float2(self.get_vertex_attribute("XY")) * 2.0, 0.0, 1.0)
+
+    def output_color(self):
+        uv = self.interpolate(self.vertex_uv) + self.param("shift", (0.0, 0.0))
+        return self.sample_texture("tex", uv, filter="linear", wrap="repeat")
+
+
+def test_render_with_texture_gradients_uv_and_texels():
+    shader, quad, size = Textured(), js.meshes.quad(), (16, 16)
+    tex = jnp.asarray(_texture(), jnp.float32)
+    # No pixel centre's uv is within 0.004 of a texel-centre line (a kink of bilinear
+    # filtering), so the differences (h = 1e-3) see one linear piece.
+    shift0 = jnp.array([0.009, -0.051], jnp.float32)
+    wts = weights(16, 16)
+    shader.program
+
+    def f(shift, tex):
+        img = js.render(shader, quad, None, size, {"shift": shift}, {"tex": tex})
+        return jnp.sum(wts * img[..., :3])
+
+    fwd = np.asarray(jax.jit(jax.jacfwd(f))(shift0, tex))
+    rev_shift, rev_tex = (np.asarray(g) for g in jax.jit(jax.grad(f, argnums=(0, 1)))(shift0, tex))
+    fd = central_differences(lambda s: f(s, tex), shift0, 1e-3)
+    np.testing.assert_allclose(fwd, fd, rtol=2e-2)
+    np.testing.assert_allclose(rev_shift, fd, rtol=2e-2)
+    fj = jax.jit(f)
+    for idx in [(0, 0, 0), (2, 3, 1), (4, 6, 2), (1, 5, 3)]:
+        e = jnp.zeros_like(tex).at[idx].set(0.1)
+        fd_t = (float(fj(shift0, tex + e)) - float(fj(shift0, tex - e))) / 0.2
+        np.testing.assert_allclose(rev_tex[idx], fd_t, rtol=1e-3, atol=1e-3)
