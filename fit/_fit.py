@@ -465,7 +465,7 @@ def render_target(
     Returns (H, W, 4) float32 NumPy."""
     w, h = size
     s = int(supersample)
-    img = np.asarray(
+    img = np.array(
         js.render(shader, mesh, camera, (w * s, h * s), params=params, **render_kwargs)
     )
     return img.reshape(h, s, w, s, 4).mean(axis=(1, 3)) if s > 1 else img
@@ -558,7 +558,8 @@ class _Session:
         """The continuous solve through the pyramid `sizes`, each level from the last."""
         solved = _Solved(np.asarray(z), True, "")
         for j, size in enumerate(sizes):
-            tag = f"{label}level {j + 1}/{len(sizes)}, {size[0]}x{size[1]}"
+            level = f"pyramid level {j + 1}/{len(sizes)}, " if len(sizes) > 1 else ""
+            tag = f"{label}{level}{size[0]}x{size[1]}"
             solved = self._solve_level(solved.z, tf, size, tag)
             if solved.nonfinite:
                 break

@@ -84,6 +84,30 @@ def test_a_new_start_reuses_the_compiled_fit(probe_result):
     assert js._render.TRACES == before  # no retrace of the render for new values
 
 
+def test_several_views_and_times_with_a_mask_and_a_pyramid():
+    cams = [js.Camera.look_at(eye=(0.0, 0.0, 3.0)), js.Camera.look_at(eye=(0.8, 0.3, 2.8))]
+    hidden = {"color": (0.2, 0.6, 0.3)}
+    targets = [fit.render_target(PROBE, QUAD, c, (8, 8), hidden) for c in cams]
+    mask = np.ones((8, 8), np.float32)
+    mask[:, :3] = 0.0  # junk there: the fit must not see it
+    for t in targets:
+        t[:, :3] = np.random.default_rng(0).uniform(size=(8, 3, 4))
+    res = fit.fit(PROBE, QUAD, None, None, params=["color"], cameras=cams, targets=targets,
+                  times=[0.0, 1.0], mask=mask, pyramid=2, progress=False)  # fmt: skip
+    assert res.success, res.status
+    assert "pyramid level 2/2, 8x8" in res.status
+    np.testing.assert_allclose(res.params["color"], hidden["color"], atol=1e-4)
+    assert res.loss < 1e-9
+
+
+def test_downsample_is_a_box_filter():
+    img = np.arange(4 * 6 * 2, dtype=np.float32).reshape(4, 6, 2)
+    out = fit.downsample(img, (3, 2))
+    np.testing.assert_allclose(out, img.reshape(2, 2, 3, 2, 2).mean(axis=(1, 3)))
+    assert fit.downsample(img, (4, 3)).shape == (3, 4, 2)  # area-weighted when not a multiple
+    np.testing.assert_allclose(fit.downsample(np.ones((5, 7)), (3, 2)), 1.0, rtol=1e-6)
+
+
 # --------------------------------------------------------------------------------------
 # Insensitive and non-finite
 
@@ -264,7 +288,7 @@ def test_levenberg_marquardt_needs_5x_fewer_renders_than_nelder_mead():
     start = {"ambient": 0.18, "diffuse_color": (0.6, 0.7, 0.45, 1.0)}
     target = fit.render_target(shader, mesh, cam, (12, 12), hidden)
     needed = {}
-    for solver, steps in (("levenberg-marquardt", 100), ("nelder-mead", 1500)):
+    for solver, steps in (("levenberg-marquardt", 100), ("nelder-mead", 600)):
         res = fit.fit(shader, mesh, cam, target, params=list(hidden), init=start, solver=solver,
                       max_steps=steps, rtol=1e-7, atol=1e-9, progress=False)  # fmt: skip
         hits = [n for loss, n in zip(res.history, res.render_counts, strict=True) if loss <= 1e-7]

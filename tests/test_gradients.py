@@ -36,10 +36,11 @@ def weights(h: int, w: int) -> jax.Array:
     return jnp.asarray(np.stack([base, 0.8 * base, 1.2 - 0.4 * base], -1), jnp.float32)
 
 
-def functional(shader, mesh, camera, size, name, fixed=None, textures=None, **kw):
-    """F(value, s) = sum(W * render(...)[..., :3]) at s x s samples a pixel."""
+def functional(shader, mesh, camera, size, name, fixed=None, textures=None, wts=None, **kw):
+    """F(value, s) = sum(W * render(...)[..., :3]) at s x s samples a pixel (W: `wts`,
+    default `weights`)."""
     w, h = size
-    wts = weights(h, w)
+    wts = weights(h, w) if wts is None else wts
     shader.program  # build the graph outside any trace
 
     def f(value, s=1):
@@ -80,7 +81,7 @@ def check_edge_gradient(f, x0, h: float):
     """Both modes at normal resolution against the 4x4-supersampled differences."""
     fwd, rev = both_modes(f, x0)
     fd = central_differences(lambda v: f(v, SUPER), x0, h)
-    np.testing.assert_allclose(fwd, rev, rtol=1e-4, atol=1e-3 * np.abs(fwd).max())
+    np.testing.assert_allclose(fwd, rev, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
     err = relative_error(fwd, fd)
     assert err <= EDGE_RTOL, f"analytic {fwd}, supersampled differences {fd}: error {err:.3f}"
 
@@ -96,39 +97,35 @@ SHADING = {"ambient": 0.15, "diffuse_color": (0.9, 0.6, 0.3, 1.0),
            "light_direction": (0.6, -0.8, -1.0)}  # fmt: skip
 
 
-@pytest.mark.parametrize(
-    "name, h", [("ambient", 1e-2), ("diffuse_color", 1e-2), ("light_direction", 1e-2)]
-)
-def test_shading_parameters_match_finite_differences(name, h):
-    fixed = {k: v for k, v in SHADING.items() if k != name}
-    f = functional(LAMBERT, SPHERE, CAM, (24, 24), name, fixed)
-    fwd, rev = both_modes(f, SHADING[name])
-    fd = central_differences(f, SHADING[name], h)
-    np.testing.assert_allclose(fwd, rev, rtol=1e-4, atol=1e-3)
-    # float32 renders: the differences are good to about 1e-3 of the largest component
-    # (light_direction: a few pixels cross the terminator, where saturate has a kink).
-    assert relative_error(fwd, fd) < 2e-2, (fwd, fd)
-
-
-def test_light_direction_jacobian_of_pixels_matches_finite_differences():
+def test_shading_parameters_match_finite_differences():
+    # Every pixel's derivative with respect to every component of the three parameters:
+    # forward mode (a (768, 8) Jacobian), reverse mode (the gradient of F), and central
+    # differences of the float32 render.
     shader = LAMBERT
     shader.program
+    wts = weights(16, 16).reshape(-1)
+    p0 = {k: jnp.asarray(v, jnp.float32) for k, v in SHADING.items()}
 
-    def pixels(light):
-        p = {**SHADING, "light_direction": light}
+    def pixels(p):
         return js.render(shader, SPHERE, CAM, (16, 16), p)[..., :3].reshape(-1)
 
-    l0 = jnp.asarray(SHADING["light_direction"], jnp.float32)
-    jac = np.asarray(jax.jit(jax.jacfwd(pixels))(l0))  # (768, 3)
+    jac = jax.jit(jax.jacfwd(pixels))(p0)
+    grad = jax.jit(jax.grad(lambda p: jnp.sum(wts * pixels(p))))(p0)
     fj = jax.jit(pixels)
     h = 1e-2
-    for i in range(3):
-        e = jnp.zeros(3).at[i].set(h)
-        fd = (np.asarray(fj(l0 + e)) - np.asarray(fj(l0 - e))) / (2 * h)
-        # All but the few pixels whose differences straddle the terminator (the kink of
-        # saturate at lambert = 0) agree to float32 accuracy.
-        close = np.abs(fd - jac[:, i]) < 2e-3
-        assert close.mean() > 0.98, (i, np.sort(np.abs(fd - jac[:, i]))[-10:])
+    for name, value in p0.items():
+        jac_n = np.asarray(jac[name]).reshape(wts.shape[0], -1)
+        for i in range(value.size):
+            e = jnp.zeros(value.size).at[i].set(h).reshape(value.shape)
+            plus, minus = ({**p0, name: value + d} for d in (e, -e))
+            fd = (np.asarray(fj(plus)) - np.asarray(fj(minus))) / (2 * h)
+            # All but the few pixels whose differences straddle the terminator (the kink
+            # of saturate at lambert = 0) agree to float32 accuracy.
+            close = np.abs(fd - jac_n[:, i]) < 2e-3
+            assert close.mean() > 0.98, (name, i, np.sort(np.abs(fd - jac_n[:, i]))[-5:])
+            g = float(np.asarray(grad[name]).reshape(-1)[i])
+            assert abs(g - float(wts @ fd)) <= 2e-2 * (abs(g) + 1.0), (name, i, g, wts @ fd)
+            np.testing.assert_allclose(g, float(wts @ jac_n[:, i]), rtol=1e-4, atol=1e-3)
 
 
 # --------------------------------------------------------------------------------------
@@ -159,26 +156,27 @@ class Shift2D(js.Shader):
         return self.float4(1.0, 1.0, 1.0, 1.0)
 
 
-def test_translating_a_triangle_keeps_its_area():
-    # The simplest silhouette gradient: moving a 2-D triangle inside the image leaves the
-    # sum of its pixels (its area) unchanged, so the derivative must be ~0 in both axes.
-    shader, mesh = Shift2D(), js.meshes.triangle()
-    shader.program
-    n = 16
-
-    def area(v):
-        return jnp.sum(js.render(shader, mesh, None, (n, n), {"offset": v})[..., 0])
-
-    fwd, rev = both_modes(area, (0.0371, 0.0583))
-    one_pixel = n / 2  # d(area)/d(offset) of a 1-pixel-wide sliver: pixels per NDC unit
-    assert np.abs(fwd).max() < EDGE_RTOL * one_pixel * 4, fwd  # < 15% of a 4-pixel edge
-    np.testing.assert_allclose(fwd, rev, atol=1e-3)
-
-
 @pytest.mark.parametrize("mesh_name", ["quad", "triangle"])
 def test_2d_translation_matches_supersampled_differences(mesh_name):
-    f = functional(Shift2D(), getattr(js.meshes, mesh_name)(), None, (16, 16), "offset")
-    check_edge_gradient(f, (0.0371, 0.0583), h=0.05)
+    shader, mesh, n = Shift2D(), getattr(js.meshes, mesh_name)(), 16
+    shader.program
+
+    def f(v, wts, s=1):
+        img = js.render(shader, mesh, None, (n * s, n * s), {"offset": v})
+        img = img.reshape(n, s, n, s, 4).mean(axis=(1, 3)) if s > 1 else img
+        return jnp.sum(wts * img[..., :3])
+
+    v0 = (0.0371, 0.0583)
+    # The plainest case first: moving the shape inside the image keeps its area (the sum
+    # of its pixels), so d(area)/d(offset) ~ 0; 0.15 x a 4-pixel edge's derivative at most.
+    ones = jnp.ones((n, n, 3), jnp.float32) / 3
+    fwd, rev = both_modes(lambda v: f(v, ones), v0)
+    np.testing.assert_allclose(fwd, rev, atol=1e-3)
+    assert np.abs(fwd).max() < EDGE_RTOL * (n / 2) * 4, f"d(area)/d(offset) = {fwd}"
+    # Smooth weights: h is 2 sample spacings of the reference (2 / (16 * 4) NDC each),
+    # since the quad's edges are axis-aligned and all their rows cross samples together.
+    wts = weights(n, n)
+    check_edge_gradient(lambda v, s=1: f(v, wts, s), v0, h=4.0 / (n * SUPER))
 
 
 def test_vertex_offset_matches_supersampled_differences():
@@ -272,10 +270,22 @@ def test_step_like_op_forward_is_exact(op):
     np.testing.assert_allclose(img, want, atol=1e-6)
 
 
+# How fast the op's edges move in u per unit of threshold.
+EDGE_SPEED = {"less_than": 1.0, "floor": 0.25, "fractional": 1 / 3, "kill": 1.0}
+
+
 @pytest.mark.parametrize("op", ["less_than", "floor", "fractional", "kill"])
 def test_step_like_op_derivative_matches_supersampled_differences(op):
-    f = functional(Steps(op), js.meshes.quad(), None, (24, 24), "threshold")
-    check_edge_gradient(f, STEP_T[op], h=0.02)
+    n = 24
+    # These edges are straight and vertical: every row's edge crosses the reference's
+    # samples together, so h moves them by exactly 2 sample spacings (any other h is
+    # off by up to one spacing in every row at once).
+    h = (2.0 / (n * SUPER)) / EDGE_SPEED[op]
+    wts = None
+    if op == "fractional":  # the saw's slope and jumps cancel under smooth weights
+        wts = weights(n, n) * jnp.asarray(np.arange(n) < n // 2, jnp.float32)[None, :, None]
+    f = functional(Steps(op), js.meshes.quad(), None, (n, n), "threshold", wts=wts)
+    check_edge_gradient(f, STEP_T[op], h=h)
 
 
 # --------------------------------------------------------------------------------------
@@ -343,9 +353,9 @@ def test_render_with_texture_gradients_uv_and_texels():
 
     fwd = np.asarray(jax.jit(jax.jacfwd(f))(shift0, tex))
     rev_shift, rev_tex = (np.asarray(g) for g in jax.jit(jax.grad(f, argnums=(0, 1)))(shift0, tex))
-    fd = central_differences(lambda s: f(s, tex), shift0, 1e-3)
-    np.testing.assert_allclose(fwd, fd, rtol=2e-2)
-    np.testing.assert_allclose(rev_shift, fd, rtol=2e-2)
+    fd = central_differences(lambda s: f(s, tex), shift0, 3e-3)
+    assert relative_error(fwd, fd) < 1e-2, (fwd, fd)
+    assert relative_error(rev_shift, fd) < 1e-2, (rev_shift, fd)
     fj = jax.jit(f)
     for idx in [(0, 0, 0), (2, 3, 1), (4, 6, 2), (1, 5, 3)]:
         e = jnp.zeros_like(tex).at[idx].set(0.1)

@@ -1,5 +1,6 @@
 """The dependency direction: the core never imports `effects` or `fit`."""
 
+import os
 import subprocess
 import sys
 
@@ -10,14 +11,15 @@ def test_core_imports_neither_effects_nor_fit():
         "bad = [m for m in sys.modules if m.startswith(('jaxshade.effects', 'jaxshade.fit'))]; "
         "print(bad); sys.exit(1 if bad else 0)"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert out.returncode == 0, out.stdout + out.stderr
 
 
 def _local_imports(module: str) -> set[str]:
     """The jaxshade modules `module` imports (relative imports, read from the source)."""
     import ast
-    import os
 
     import jaxshade
 
