@@ -21,7 +21,8 @@ Jacobian counts as its forward plus k tangents), a reverse-mode gradient adds 1.
 Levenberg-Marquardt step costs 1 + k, a BFGS step 2, a Nelder-Mead step 2 (the
 reflection, then the expansion or contraction it leads to) plus k + 1 when it shrinks
 the simplex (its first step evaluates the k + 1 starting vertices). The start and end
-checks (a Jacobian each: 1 + k) and the integer scans (1 + k per candidate) count too;
+checks (a Jacobian each: 1 + k) and the integer scans (1 per candidate, padding to a
+multiple of 16 included) count too;
 linear solves that reuse a Jacobian do not. k counts every component of z, frozen ones
 included (their tangents are computed, and are zero).
 """
@@ -33,7 +34,7 @@ import os
 import time as _time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import equinox as eqx
 import jax
@@ -55,6 +56,7 @@ SOLVERS = ("levenberg-marquardt", "bfgs", "nelder-mead")
 _RENDER_KWARGS = ("textures", "time", "transform", "culling", "antialias")
 _TAGS: frozenset = frozenset()
 _MAX_CANDIDATES = 64  # above this many, an integer is scanned coarse to fine
+_SCAN_CHUNK = 16  # integer candidates per compiled scan call (the last chunk is padded)
 
 
 @dataclass
@@ -173,7 +175,7 @@ class _Problem(eqx.Module):
                 p,
                 data.textures,
                 data.background,
-                time=v.time,
+                time=cast(Any, v.time),
                 transform=data.transform,
                 culling=self.culling,
                 antialias=self.antialias,
@@ -229,6 +231,19 @@ def _jacobian(problem: _Problem, z, data):
 
 
 @eqx.filter_jit
+def _scan_losses(problem: _Problem, z, data, start: int, stop: int, values):
+    """Loss (m,) with z's components start:stop frozen at each of `values` (m,): one
+    compiled `lax.map` (sequential: on a CPU, vmapping the rasterizer costs more to
+    compile than the scan saves)."""
+    sl = slice(start, stop)
+
+    def one(v):
+        return problem.loss(z, eqx.tree_at(lambda d: d.tf, data, data.tf.freeze(sl, v)))
+
+    return jax.lax.map(one, values)
+
+
+@eqx.filter_jit
 def _solver_init(solver, fn, y, data, f_struct):
     return solver.init(fn, y, data, {}, f_struct, None, _TAGS)
 
@@ -269,7 +284,9 @@ def _trial_finite(state) -> jax.Array:
     if trial is None:
         trial = getattr(state, "simplex", None)
     leaves = jax.tree_util.tree_leaves(trial)
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves])) if leaves else True
+    if not leaves:
+        return jnp.array(True)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
 def _make_solver(name: str, rtol: float, atol: float):
@@ -465,9 +482,7 @@ def render_target(
     Returns (H, W, 4) float32 NumPy."""
     w, h = size
     s = int(supersample)
-    img = np.array(
-        js.render(shader, mesh, camera, (w * s, h * s), params=params, **render_kwargs)
-    )
+    img = np.array(js.render(shader, mesh, camera, (w * s, h * s), params=params, **render_kwargs))
     return img.reshape(h, s, w, s, 4).mean(axis=(1, 3)) if s > 1 else img
 
 
@@ -539,7 +554,16 @@ class _Session:
     def data(self, size, tf: Transform) -> _Data:
         if size not in self._views:
             self._views[size] = self.views_of(size)
-        return _Data(tf=tf, views=self._views[size], **self.base)
+        b = self.base
+        return _Data(
+            b["fixed"],
+            tf,
+            b["mesh"],
+            self._views[size],
+            b["textures"],
+            b["background"],
+            b["transform"],
+        )
 
     def jacobian(self, z, tf) -> tuple[float, np.ndarray]:
         loss, jac = _jacobian(self.problem(self.full), jnp.asarray(z), self.data(self.full, tf))
@@ -547,12 +571,19 @@ class _Session:
         return float(loss), np.asarray(jac)
 
     def scan(self, z, tf, name: str, values: np.ndarray) -> np.ndarray:
-        """Loss at full size for each value of the integer `name`, z otherwise as is.
-
-        Each candidate is evaluated by the start check's compiled function (so a scan
-        compiles nothing new; it costs 1 + k renders a candidate, k = len(z))."""
+        """Loss at full size for each value of the integer `name`, z otherwise as is:
+        chunks of `_SCAN_CHUNK` candidates (the last padded), one render each."""
         sl = self.packing.slices()[name]
-        return np.array([self.jacobian(z, tf.freeze(sl, v))[0] for v in values])
+        problem, data = self.problem(self.full), self.data(self.full, tf)
+        out = []
+        for i in range(0, len(values), _SCAN_CHUNK):
+            chunk = values[i : i + _SCAN_CHUNK]
+            padded = np.concatenate([chunk, np.full(_SCAN_CHUNK - len(chunk), chunk[-1])])
+            vals = jnp.asarray(padded, jnp.float32)
+            losses = _scan_losses(problem, jnp.asarray(z), data, sl.start, sl.stop, vals)
+            out.append(np.asarray(losses)[: len(chunk)])
+            self.renders += _SCAN_CHUNK
+        return np.concatenate(out)
 
     def solve(self, z, tf, sizes, label: str) -> _Solved:
         """The continuous solve through the pyramid `sizes`, each level from the last."""
@@ -602,7 +633,7 @@ class _Session:
             self.bar.update(1)
             self.bar.set_postfix(loss=f"{loss:.3e}")
             done, result = _solver_terminate(solver, fn, y, data, dynamic, static)
-        ok = bool(done) and result == optx.RESULTS.successful
+        ok = bool(done) and bool(result == optx.RESULTS.successful)
         if ok:
             status = f"converged ({label}; {self.solver}, rtol={self.rtol:g}, atol={self.atol:g})"
         elif result != optx.RESULTS.successful:
@@ -749,9 +780,8 @@ def fit(
     bounds and the loss at the relaxed solution is scored (coarse to fine beyond 64
     candidates); the best is kept; (3) the continuous solve at full size with the
     integers fixed, then one more scan there and, if it moves an integer, one more
-    solve. Cost: two scans of (number of candidates) evaluations, each by the compiled
-    start check (1 + k renders: no new compilation), and up to three solves. The
-    result's integers are always integral.
+    solve. Cost: two scans of one render per candidate (one compiled `lax.map` per 16
+    candidates) and up to three solves. The result's integers are always integral.
 
     **Returns:** a `FitResult`.
 

@@ -128,14 +128,6 @@ class Packing:
         x = jnp.where(tf.frozen > 0, tf.value, x)
         return {name: x[sl] for name, sl in self.slices().items()}
 
-    def to_z(self, values: Mapping[str, np.ndarray], tf: Transform) -> np.ndarray:
-        """(k,) float32 z of {name: flat values} (the inverse of `from_z`)."""
-        x = np.concatenate(
-            [np.asarray(values[n], np.float64).reshape(-1) for n in self.names] or [np.zeros(0)]
-        )
-        arrays = (np.asarray(a, np.float64) for a in (tf.lo, tf.hi, tf.scale))
-        return _to_z(np.asarray(self.kinds, np.int64), *arrays, x)
-
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
@@ -200,12 +192,12 @@ def pack(
         scale += list(_scale(x0, b_lo, b_hi))
         xs.append(x0)
     packing = Packing(tuple(names), tuple(sizes), tuple(kinds))
-    arrays = [np.asarray(a, np.float64) for a in (lo, hi, scale)]
+    lo_a, hi_a, scale_a = (np.asarray(a, np.float64) for a in (lo, hi, scale))
     x = np.concatenate(xs) if xs else np.zeros(0)
-    z0 = _to_z(np.asarray(kinds, np.int64), *arrays, x)
+    z0 = _to_z(np.asarray(kinds, np.int64), lo_a, hi_a, scale_a, x)
+    f32 = lambda a: jnp.asarray(a, jnp.float32)
     zeros = jnp.zeros(x.shape, jnp.float32)
-    tf = Transform(*(jnp.asarray(a, jnp.float32) for a in arrays), zeros, zeros)
-    return packing, tf, z0
+    return packing, Transform(f32(lo_a), f32(hi_a), f32(scale_a), zeros, zeros), z0
 
 
 def _to_z(kinds, lo, hi, scale, x) -> np.ndarray:

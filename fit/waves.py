@@ -70,7 +70,7 @@ def round_trip(
 def main(argv=None) -> int:
     """Command line: run `round_trip` and print the fitted amplitudes and their errors."""
     p = argparse.ArgumentParser(
-        prog="python -m jaxshade.fit.waves", description=__doc__.splitlines()[0]
+        prog="python -m jaxshade.fit.waves", description=(__doc__ or "").splitlines()[0]
     )
     p.add_argument("--size", type=int, default=48, help="square image size in pixels")
     p.add_argument("--supersample", type=int, default=1, help="samples per pixel per axis")

@@ -1070,7 +1070,7 @@ def targets(results: dict) -> list[dict]:
     for n, s in ((20480, 512), (81920, 1024)):
         c = index.get(("lambert", n, s))
         v = c.get("jaxshade_over_llvmpipe") if c else None
-        add(f"forward Lambert / llvmpipe at {n // 1000}k, {s}²", "<= 2x", v, TARGET_GL_RATIO)
+        add(f"forward Lambert / llvmpipe at {n // 1024}k, {s}²", "<= 2x", v, TARGET_GL_RATIO)
     for key, name, limit in (
         ("vg_over_forward", "value_and_grad / forward", TARGET_VG_RATIO),
         ("jacfwd_over_forward", "jacfwd (3 params) / forward", TARGET_JAC_RATIO),
@@ -1094,9 +1094,11 @@ def targets(results: dict) -> list[dict]:
         add("first call, every effect, 512²", "<= 3 s", v, TARGET_FIRST_CALL_S, f"worst: {name}")
     else:
         add("first call, every effect, 512²", "<= 3 s", None, TARGET_FIRST_CALL_S)
-    big = [c for c in cells if c["triangles"] == 81920 and c["size"] == 1024]
-    v = max((c["rss_mb"] for c in big), default=None)
-    add("peak RSS at 80k, 1024², with gradients", "<= 2 GB", v, TARGET_RSS_MB, "MiB")
+    big = [c for c in cells if c["triangles"] == 81920 and c["size"] == 1024 and "grad_params" in c]
+    worst = max(big, key=lambda c: c["rss_mb"], default=None)
+    v = worst["rss_mb"] if worst else None
+    where = f"worst: {worst['effect']}" if worst else ""
+    add("peak RSS at 80k, 1024², with gradients", "<= 2 GB", v, TARGET_RSS_MB, where)
     lin = linearity(results)
     source = "in-process" if any(r["source"] == "in-process" for r in lin) else "table"
     for kind, limit, label in (
@@ -1360,7 +1362,7 @@ def format_report(results: dict) -> str:
 def write_markdown(results: dict, path: str) -> None:
     """Write BENCHMARKS.md: machine, date, tables with ratios, targets, adversarial rows."""
     m = results.get("machine", {})
-    mode = "quick (`--quick`)" if results.get("quick") else "full"
+    mode = "`--quick`" if results.get("quick") else "full run"
     lines = [
         "# jaxshade benchmarks",
         "",

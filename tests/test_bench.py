@@ -143,7 +143,7 @@ def _cell(effect, tris, size, fwd, **extra):
         "effect": effect, "triangles": tris, "size": size, "coverage": 0.6,
         "first_call_s": 2.5, "times": times, "forward_over_calibration": fwd * 10,
         "vg_over_forward": 2.0, "jacfwd_over_forward": 3.0, "rss_mb": 900.0,
-        "jaxshade_over_llvmpipe": 3.0, **extra,
+        "jaxshade_over_llvmpipe": 3.0, "grad_params": ["light_direction"], **extra,
     }  # fmt: skip
 
 
@@ -185,7 +185,7 @@ def test_targets_and_linearity():
     assert lin[("pixels", "81920 tris")]["per_step"] == pytest.approx(0.4 / 0.09)
     status = {t["target"]: t["status"] for t in res["targets"]}
     assert status["forward Lambert / llvmpipe at 20k, 512²"] == "MISS"
-    assert status["forward Lambert / llvmpipe at 81k, 1024²"] == "PASS"
+    assert status["forward Lambert / llvmpipe at 80k, 1024²"] == "PASS"
     assert status["value_and_grad / forward"] == "PASS"
     assert status["first call, every effect, 512²"] == "MISS"  # waves at 3.5 s
     assert status["peak RSS at 80k, 1024², with gradients"] == "MISS"

@@ -9,12 +9,12 @@ them.
 
 import numpy as np
 import pytest
+from jaxshade.fit import cel, waves, wireframe  # pyright: ignore[reportMissingImports]
 from shaders import Lambert
 
 import jaxshade as js
 from jaxshade import effects, fit
 from jaxshade._cli import main as cli
-from jaxshade.fit import cel, waves, wireframe
 
 
 class Probe(js.Shader):

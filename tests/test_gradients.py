@@ -41,7 +41,7 @@ def functional(shader, mesh, camera, size, name, fixed=None, textures=None, wts=
     default `weights`)."""
     w, h = size
     wts = weights(h, w) if wts is None else wts
-    shader.program  # build the graph outside any trace
+    _ = shader.program  # build the graph outside any trace
 
     def f(value, s=1):
         params = {**(fixed or {}), name: value}
@@ -102,7 +102,7 @@ def test_shading_parameters_match_finite_differences():
     # forward mode (a (768, 8) Jacobian), reverse mode (the gradient of F), and central
     # differences of the float32 render.
     shader = LAMBERT
-    shader.program
+    _ = shader.program  # build the graph outside any trace
     wts = weights(16, 16).reshape(-1)
     p0 = {k: jnp.asarray(v, jnp.float32) for k, v in SHADING.items()}
 
@@ -159,7 +159,7 @@ class Shift2D(js.Shader):
 @pytest.mark.parametrize("mesh_name", ["quad", "triangle"])
 def test_2d_translation_matches_supersampled_differences(mesh_name):
     shader, mesh, n = Shift2D(), getattr(js.meshes, mesh_name)(), 16
-    shader.program
+    _ = shader.program  # build the graph outside any trace
 
     def f(v, wts, s=1):
         img = js.render(shader, mesh, None, (n * s, n * s), {"offset": v})
@@ -243,8 +243,8 @@ def _uv(n: int) -> np.ndarray:
     return np.asarray(js.render(U(), js.meshes.quad(), None, (n, n)))[..., 0]
 
 
-def _expected(op: str, u: np.ndarray, t: float) -> np.ndarray:
-    t = np.float32(t)
+def _expected(op: str, u: np.ndarray, threshold: float) -> np.ndarray:
+    t = np.float32(threshold)
     if op == "less_than":
         v = (u < t).astype(np.float32)
     elif op == "floor":
@@ -345,7 +345,7 @@ def test_render_with_texture_gradients_uv_and_texels():
     # filtering), so the differences (h = 1e-3) see one linear piece.
     shift0 = jnp.array([0.009, -0.051], jnp.float32)
     wts = weights(16, 16)
-    shader.program
+    _ = shader.program  # build the graph outside any trace
 
     def f(shift, tex):
         img = js.render(shader, quad, None, size, {"shift": shift}, {"tex": tex})
