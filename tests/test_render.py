@@ -65,9 +65,7 @@ def test_vmap_over_cameras_equals_loop():
     eyes = jnp.array([[0.0, 0.0, 3.0], [1.0, 0.5, 2.5], [-2.0, 1.0, 2.0]])
     batched = jax.vmap(lambda e: render(camera=js.Camera.look_at(eye=e)))(eyes)
     for i, e in enumerate(eyes):
-        np.testing.assert_allclose(
-            batched[i], render(camera=js.Camera.look_at(eye=e)), atol=1e-5
-        )
+        np.testing.assert_allclose(batched[i], render(camera=js.Camera.look_at(eye=e)), atol=1e-5)
 
 
 def _fd(f, x, eps):
