@@ -121,6 +121,7 @@ class Waves(Effect):
     """
 
     description = "GPU Gems 1 ch. 1 Gerstner waves (directional and circular) on a plane"
+    animated = True  # time drives the waves: the demo also writes a GIF
 
     DEFAULT_KINDS = ("directional", "directional", "directional", "circular")
 

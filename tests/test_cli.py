@@ -69,3 +69,9 @@ def test_animate_writes_gif(tmp_path):
                  "--size", "16x16"]) == 0  # fmt: skip
     with Image.open(out) as im:
         assert im.n_frames >= 2
+
+
+def test_demo_animates_waves_flag_and_particles():
+    # `jaxshade demo` writes a GIF (through js.animate, tested above) for animated effects.
+    for name in ("waves", "flag", "particles", "explosion", "fog"):
+        assert getattr(effects.get(name), "animated", False), name
