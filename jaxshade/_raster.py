@@ -261,7 +261,7 @@ _EMPTY = 0xFFFFFFFFFFFFFFFF  # no fragment
 
 def _key(depth: jax.Array, tri_index: jax.Array, mode: _Mode) -> jax.Array:
     """uint64 sort key (smaller wins) of fragments: (primary << 32) | order."""
-    dbits = jax.lax.bitcast_convert_type(depth, jnp.uint32)
+    dbits = jax.lax.bitcast_convert_type(depth.astype(jnp.float32), jnp.uint32)
     if mode.primary == "far":
         dbits = jnp.uint32(0xFFFFFFFF) - dbits
     elif mode.primary == "none":
