@@ -44,7 +44,7 @@ def main(argv=None):
         ),
         (f"explosion x{args.particles} (additive)", effects.get("explosion", count=args.particles)),
     ]
-    print(f"| scene | triangles | size | first call s | per frame ms |")
+    print("| scene | triangles | size | first call s | per frame ms |")
     print("|---|---|---|---|---|")
     for name, fx in rows:
         first, per, tris = measure(fx, args.size)
