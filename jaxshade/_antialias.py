@@ -82,54 +82,28 @@ def _silhouette(nbr: jax.Array, front: jax.Array) -> jax.Array:
     return (nbr < 0) | (other != front[:, None])
 
 
-def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil, nbr, horiz, size):
+def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil):
     """Colour changes (delta_a, delta_b) for N pairs of neighbouring pixels (a, b).
 
-    col (N, C); id, dep (N,); p (2, N) NDC pixel centres; `lines` (T, 9); `sil` (T, 3);
-    `horiz` (N,) bool: b is a's right neighbour (else the one below). Each edge is blended
-    by one family of pairs only, as in nvdiffrast: horizontal pairs for edges steeper than
-    45 degrees in window space, vertical pairs for the others (otherwise a slanted edge
-    would be counted twice). Written edge by edge (no small-axis reductions: see _lower).
+    col (N, C); id, dep (N,); p (2, N) NDC pixel centres; `lines` (T, 9); `sil` (T, 3).
+    Written edge by edge on whole arrays (no small-axis reductions: see _lower).
     """
-    w_img, h_img = size
     a_front = dep_a < dep_b
     front_id = jnp.where(a_front, id_a, id_b)
     ok = (id_a != id_b) & (front_id >= 0)
     t_front = jnp.where(ok, front_id, 0)
+    c = lines[t_front].T  # (9, N)
+    s = sil[t_front].T  # (3, N)
     pf = jnp.where(a_front, p_a, p_b)
     po = jnp.where(a_front, p_b, p_a)
-
-    def crossing(tri_id):
-        """First silhouette edge of `tri_id` crossed going from pf to po: (t, steep), and
-        the triangle across the first inner (non-silhouette) edge crossed, or -1."""
-        c = lines[tri_id].T  # (9, N)
-        s = sil[tri_id].T  # (3, N)
-        n = nbr[tri_id].T  # (3, N)
-        best, steep = jnp.full(id_a.shape, 2.0), jnp.zeros(id_a.shape, bool)
-        inner_t, inner = jnp.full(id_a.shape, 2.0), jnp.full(id_a.shape, -1, jnp.int32)
-        for i in range(3):
-            e_f = c[3 * i] * pf[0] + c[3 * i + 1] * pf[1] + c[3 * i + 2]
-            e_o = c[3 * i] * po[0] + c[3 * i + 1] * po[1] + c[3 * i + 2]
-            cross = (e_o < 0) & (e_f >= 0)
-            t = jnp.where(cross, e_f / jnp.where(cross, e_f - e_o, 1.0), 2.0)
-            first = s[i] & (t < best)
-            best = jnp.where(first, t, best)
-            # Window-space normal (a·2/W, b·2/H): a steep edge has the larger x part.
-            is_steep = jnp.abs(c[3 * i]) * h_img >= jnp.abs(c[3 * i + 1]) * w_img
-            steep = jnp.where(first, is_steep, steep)
-            first_inner = ~s[i] & (t < inner_t)
-            inner_t = jnp.where(first_inner, t, inner_t)
-            inner = jnp.where(first_inner, n[i], inner)
-        return best, steep, inner
-
-    best, steep, inner = crossing(t_front)
-    # Near a vertex the separating silhouette may belong to the triangle next door (the
-    # segment leaves the front triangle through an inner edge first): look there too.
-    best2, steep2, _ = crossing(jnp.maximum(inner, 0))
-    use2 = (inner >= 0) & (best2 < best)
-    best = jnp.where(use2, best2, best)
-    steep = jnp.where(use2, steep2, steep)
-    ok = ok & (best <= 1.0) & (steep == horiz)
+    best = jnp.full(id_a.shape, 2.0)
+    for i in range(3):
+        e_f = c[3 * i] * pf[0] + c[3 * i + 1] * pf[1] + c[3 * i + 2]
+        e_o = c[3 * i] * po[0] + c[3 * i + 1] * po[1] + c[3 * i + 2]
+        crosses = (e_o < 0) & (e_f >= 0) & s[i]
+        t = jnp.where(crosses, e_f / jnp.where(crosses, e_f - e_o, 1.0), 2.0)
+        best = jnp.minimum(best, t)  # the first silhouette edge crossed from the front
+    ok = ok & (best <= 1.0)
     t = jnp.where(ok, best, 0.5)[:, None]
     col_f = jnp.where(a_front[:, None], col_a, col_b)
     col_o = jnp.where(a_front[:, None], col_b, col_a)
@@ -209,21 +183,8 @@ def antialias(
         valid = (jnp.arange(cap) < jnp.sum(mine))[:, None]
         sa = jnp.where(valid, pa_j[sel], 0).reshape(-1)
         sb = jnp.where(valid, pb_j[sel], 0).reshape(-1)
-        da, db = _blend_pairs(
-            flat[sa],
-            flat[sb],
-            ids[sa],
-            ids[sb],
-            dep[sa],
-            dep[sb],
-            p[:, sa],
-            p[:, sb],
-            lines,
-            sil,
-            nbr,
-            sb - sa == 1,
-            (w, h),
-        )
+        da, db = _blend_pairs(flat[sa], flat[sb], ids[sa], ids[sb], dep[sa], dep[sb],
+                              p[:, sa], p[:, sb], lines, sil)  # fmt: skip
         return delta.at[sa].add(da).at[sb].add(db)
 
     # Chunks until every candidate is done: nothing is dropped, however long the
