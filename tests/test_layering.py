@@ -32,21 +32,22 @@ def _local_imports(module: str) -> set[str]:
     }
 
 
-def test_rasterizer_primitives_know_nothing_of_the_dsl():
-    seen, todo = set(), ["_raster", "_texture", "_antialias"]
+def _closure(modules: list[str]) -> set[str]:
+    """Every jaxshade module `modules` import, directly or not."""
+    seen, todo = set(), list(modules)
     while todo:
         m = todo.pop()
         if m not in seen:
             seen.add(m)
             todo.extend(_local_imports(m))
+    return seen
+
+
+def test_rasterizer_primitives_know_nothing_of_the_dsl():
+    seen = _closure(["_raster", "_texture", "_antialias"])
     assert not seen & {"_dsl", "_ops", "_compile", "_shader", "_render"}, seen
 
 
 def test_dsl_knows_nothing_of_pixels():
-    seen, todo = set(), ["_dsl", "_ops", "_shader"]
-    while todo:
-        m = todo.pop()
-        if m not in seen:
-            seen.add(m)
-            todo.extend(_local_imports(m))
+    seen = _closure(["_dsl", "_ops", "_shader"])
     assert not seen & {"_raster", "_render", "_antialias", "_texture"}, seen
