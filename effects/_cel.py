@@ -62,7 +62,9 @@ class CelShading(Effect):
         # _isEdge = lessThan(-0.05, dotProduct3(vertexNormal, eyeToVertex));
         self._is_edge = self.less_than(-0.05, self.dot_product3(self.vertex_normal, eye_to_vertex))
         # var thickness : SValue = getNamedParameter("thickness", .04);
-        thickness = self.get_named_parameter("thickness", self.DEFAULT_THICKNESS)
+        thickness = self.get_named_parameter(
+            "thickness", self.DEFAULT_THICKNESS, bounds=(0.0, None)
+        )  # bounds: for jaxshade.fit
         # var delta : SValue = multiply(_isEdge, vertexNormal.xyz, thickness);
         delta = self.multiply(self._is_edge, self.vertex_normal.xyz, thickness)
         # return multiply4x4(add(vertexPosition, float4(delta, 0)), localToScreenMatrix);
@@ -85,7 +87,7 @@ class CelShading(Effect):
         )
 
         # cel shading (NUM_LEVELS, made the integer parameter "levels")
-        levels = self.get_named_parameter("levels", self.NUM_LEVELS)
+        levels = self.get_named_parameter("levels", self.NUM_LEVELS, bounds=(1, 32))
         # lambertFactor = multiply(lambertFactor, NUM_LEVELS);
         lambert_factor = self.multiply(lambert_factor, levels)
         # lambertFactor = subtract(lambertFactor, fractional(lambertFactor));

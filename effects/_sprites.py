@@ -348,6 +348,8 @@ class ParticleEffect(_SheetMixin, Effect):
         sort: sort back to front each frame (default: when blending is not additive).
         rows, cols: the sheet grid; texture: (H, W, 4) sheet (default per subclass).
         seed: the particle layout's random seed.
+        max_fragments: the pass's fragment budget (default 64 per pixel; raise it for
+            many large overlapping particles: the draw raises rather than drop any).
 
     Named parameters (defaults per subclass, see `PARAMS`): ``size scale``, ``growth``,
     ``frame rate`` (frames per second of age), ``lifetime`` (s), ``fade`` (fraction of
@@ -357,6 +359,7 @@ class ParticleEffect(_SheetMixin, Effect):
     description = "camera-facing particle billboards"
     animated = True
     culling = "none"
+    sequential_frames = True  # `jaxshade.animate`: lax.map over frames, not vmap
     PARAMS = {"size scale": 1.0, "growth": 0.0, "frame rate": 0.0, "lifetime": 2.0,
               "fade": 0.2, "opacity": 1.0}  # fmt: skip
     COUNT = 32
@@ -366,8 +369,9 @@ class ParticleEffect(_SheetMixin, Effect):
 
     def __init__(self, count: int | None = None, blending=None, sort: bool | None = None,
                  rows: int | None = None, cols: int | None = None, texture=None,
-                 seed: int = 0):  # fmt: skip
+                 seed: int = 0, max_fragments: int | None = None):  # fmt: skip
         self.count = int(self.COUNT if count is None else count)
+        self.max_fragments = max_fragments
         if self.count < 1:
             raise ValueError(f"{type(self).__name__}: `count` must be >= 1, got {count!r}")
         self.blending = self.BLENDING if blending is None else blending
@@ -453,11 +457,12 @@ class ParticleEffect(_SheetMixin, Effect):
         n = int(mesh.num_triangles) // 2
         return [js.Pass(self, mesh, camera, params=p, blending=self.blending,
                         depth_write=False, culling="none", max_layers=max(n, 1),
-                        antialias=False)]  # fmt: skip
+                        max_fragments=self.max_fragments, antialias=False)]  # fmt: skip
 
     def render_scene(self, size, params=None, mesh=None, time=0.0):
-        """All particles in one blended pass (a quad's two triangles never overlap, so a
-        pixel has at most one fragment per particle: `max_layers` = particle count)."""
+        """All particles in one blended pass, composited in submission order in one
+        pass over their covered tiles (`max_layers` = particle count is the bound when
+        the blend is peeled instead: a quad's two triangles never overlap)."""
         mesh = self.prepare_mesh(self.default_mesh() if mesh is None else mesh)
         kw = self.render_kwargs()
         cam = self.default_camera(aspect=size[0] / size[1])

@@ -144,8 +144,8 @@ class Waves(Effect):
         """Build the displaced position P (float3) and the unit normal (float3) of the
         current vertex; vertex stage only."""
         d = self.defaults
-        amplitude = self.get_named_parameter("amplitude", d["amplitude"])
-        wavelength = self.get_named_parameter("wavelength", d["wavelength"])
+        amplitude = self.get_named_parameter("amplitude", d["amplitude"], bounds=(0.0, None))
+        wavelength = self.get_named_parameter("wavelength", d["wavelength"], bounds=(1e-3, None))
         speed = self.get_named_parameter("speed", d["speed"])
         steepness = self.get_named_parameter("steepness", d["steepness"])
         direction = self.get_named_parameter("direction", d["direction"])

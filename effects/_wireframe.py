@@ -157,7 +157,7 @@ class Wireframe(Effect):
         else:
             dist = self.edge_distance  # window-space distances (pixels) to the 3 edges
             d = self.min(dist.x, dist.y, dist.z)
-            wire_width = self.get_named_parameter("wire width", 1.0)
+            wire_width = self.get_named_parameter("wire width", 1.0, bounds=(0.0, None))
             x = self.divide(d, wire_width)
             intensity = self.exp2(self.multiply(-2.0, x, x))
         return self.mix(surface_color, wire_color, intensity)

@@ -32,6 +32,10 @@ def _format(value: Any) -> str:
     return f"{value:.6g}" if isinstance(value, float) else str(value)
 
 
+def _or(value, default):
+    return default if value is None else value
+
+
 def cli_main(
     args,
     get_effect: Callable[[str], Any],
@@ -45,7 +49,7 @@ def cli_main(
 
     - `args`: an argparse namespace with `effect`, `target`, `fit` (comma-separated
       names), `init` (list of NAME=VALUE or None), `mesh`, `solver`, `max_steps`,
-      `report` (a PNG path or None), and optionally `supersample`.
+      `report` (a PNG path or None), and optionally `supersample` (`--supersample`).
     - `get_effect(name)`, `parse_size(text)`, `parse_params(items, shader)`,
       `get_mesh(spec, effect)`: the CLI's helpers; they raise its usage error (or
       ValueError) with the valid names.
@@ -89,7 +93,7 @@ def cli_main(
             solver=args.solver,
             max_steps=int(args.max_steps),
             report=args.report,
-            supersample=int(getattr(args, "supersample", 1) or 1),
+            supersample=int(_or(getattr(args, "supersample", None), 1)),
             progress=True,
             **effect.render_kwargs(),
         )

@@ -26,8 +26,10 @@ def animate(
     """Render `frames` frames at times start + i / fps (seconds).
 
     The frames go through one `jax.vmap` over time, `batch` frames at a time (one
-    compilation; the batches drive the progress bar). Render keywords pass through; an
-    effect's own `default_camera()` / `render_kwargs()` are used when it has them.
+    compilation; the batches drive the progress bar). Effects with
+    `sequential_frames = True` (the blended particle effects) use `jax.lax.map` over the
+    batch instead: same single compilation, frames one after the other. Render keywords
+    pass through; an effect's own `default_camera()` / `render_kwargs()` are used when it has them.
 
     **Returns:** (frames, H, W, 4) float32 NumPy array.
     """
@@ -49,9 +51,14 @@ def animate(
             return shader.render_scene(size, params=params, mesh=mesh, time=t)
         return render(shader, mesh, camera, size, params, time=t, **kw)
 
+    # Effects whose frames are mostly data-dependent loops (blended particles: chunks
+    # past the last fragment are skipped by `lax.cond`, which `vmap` turns into selects
+    # that run every chunk) render their batch frame after frame inside the jit.
+    sequential = bool(getattr(shader, "sequential_frames", False))
+
     @jax.jit
     def run(ts):
-        return jax.vmap(frame)(ts)
+        return jax.lax.map(frame, ts) if sequential else jax.vmap(frame)(ts)
 
     out = []
     chunks = range(0, len(padded), batch)

@@ -244,6 +244,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--solver", default="levenberg-marquardt")
     f.add_argument("--max-steps", type=int, default=100)
     f.add_argument("--report", help="write a report PNG here")
+    f.add_argument(
+        "--supersample", type=int, default=1, metavar="N",
+        help="render N x N samples per pixel, box-filtered (smoother edge gradients)",
+    )  # fmt: skip
 
     b = sub.add_parser("bench", help="jit benchmarks against OpenGL (llvmpipe)")
     b.add_argument("--quick", action="store_true", help="small sizes, under 2 minutes")

@@ -44,7 +44,10 @@ class Pass:
     screen size), `params`, `blending` (preset or (src, dst) factors), `depth_test`,
     `depth_write`, `culling` (default the shader's), `color_mask`, `priority` (higher runs
     first), `transform` (4, 4) local-to-world, `clear` RGBA the target is cleared to,
-    `antialias`, `max_layers` (bound on overlapping blended fragments), `name`.
+    `antialias`, `max_layers` (bound on overlapping fragments of draws that are peeled:
+    kill, depth writes with blending, or a blend that is not affine in dst),
+    `max_fragments` (fragment budget of a one-pass blended draw, counted in 4x4 blocks;
+    default 64 per pixel of the target), `name`.
     """
 
     shader: Any
@@ -63,6 +66,7 @@ class Pass:
     clear: Any = (0.0, 0.0, 0.0, 1.0)
     antialias: bool = True
     max_layers: int = 64
+    max_fragments: int | None = None
     name: str | None = None
     _index: int = field(default=0, repr=False)
 
@@ -136,7 +140,7 @@ def render_passes(
         prog = _program(p.shader)
         culling = p.culling or getattr(p.shader, "culling", "back")
         st = make_states(p.blending, p.depth_test, p.depth_write, culling, p.color_mask,
-                         p.antialias, p.max_layers)  # fmt: skip
+                         p.antialias, p.max_layers, p.max_fragments)  # fmt: skip
         tsize = check_size(p.size) if p.size is not None else (w_img, h_img)
         if p.target is None and tsize != (w_img, h_img):
             raise ValueError(f"{p.label} draws to the screen, so its size must be {size}")

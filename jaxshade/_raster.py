@@ -176,10 +176,13 @@ def _setup(pieces, ok, tri_index, size, tile):
     return ftab, itab, ntiles
 
 
-def _raster_chunk(keys, base, ftab, itab, starts, ends, size, tile, chunk, mode):
-    """Test `chunk` (piece, tile) pairs from pair index `base` and depth-test them into keys.
+def _chunk_coverage(base, ftab, itab, starts, ends, size, tile, chunk, mode):
+    """Coverage of `chunk` (piece, tile) pairs from pair index `base`, in window space.
 
-    keys: (H*W + 1,) uint64 depth buffer of (depth bits << 32 | triangle index).
+    Returns inside (C, tile**2) bool (covered, in the window, passing the depth test
+    against `mode.depth`), pix (C, tile**2) int32 (H*W where not inside), depth
+    (C, tile**2) window depth, tri (C, 1) int32 triangle index and tile (C,) int32 tile
+    index (row-major over the ceil(W/tile) x ceil(H/tile) tiles; -1 past the last pair).
     """
     w_img, h_img = size
     j = base + jnp.arange(chunk, dtype=jnp.int32)
@@ -212,10 +215,23 @@ def _raster_chunk(keys, base, ftab, itab, starts, ends, size, tile, chunk, mode)
     pix = jnp.where(inside, pyi * w_img + pxi, w_img * h_img)
     if mode.depth is not None:  # depth test against the target's existing depth buffer
         inside = inside & _DEPTH_TESTS[mode.test](depth, mode.depth[pix])
-    key = _key(depth, it[:, 3:4], mode)
+    tile_id = jnp.where(live, ty * (-(-w_img // tile)) + tx, -1)
+    return inside, jnp.where(inside, pix, w_img * h_img), depth, it[:, 3:4], tile_id
+
+
+def _raster_chunk(keys, base, ftab, itab, starts, ends, size, tile, chunk, mode):
+    """Test `chunk` (piece, tile) pairs from pair index `base` and depth-test them into keys.
+
+    keys: (H*W + 1,) uint64 depth buffer of (depth bits << 32 | triangle index).
+    """
+    n_pix = size[0] * size[1]
+    inside, pix, depth, tri_index, _ = _chunk_coverage(
+        base, ftab, itab, starts, ends, size, tile, chunk, mode
+    )
+    key = _key(depth, tri_index, mode)
     if mode.after is not None:  # peeling: only fragments at or after the given keys
         inside = inside & (key >= mode.after[pix])
-    pix = jnp.where(inside, pix, w_img * h_img)
+    pix = jnp.where(inside, pix, n_pix)
     return keys.at[pix.reshape(-1)].min(key.reshape(-1), mode="drop")
 
 
@@ -356,24 +372,7 @@ def raster_keys(pos, tri, size, culling, primary, order, depth, depth_test, afte
         with jax.enable_x64(True):
             keys = jnp.full((n_pix,), jnp.uint64(_EMPTY), jnp.uint64)
         return jnp.full((h_img, w_img), -1, jnp.int32), None, keys
-    v = pos[jnp.clip(tri, 0, pos.shape[0] - 1)]  # (T, 3, 4)
-    valid = jnp.all(jnp.isfinite(v), axis=(1, 2))
-    det = _det3(v[..., jnp.array([0, 1, 3])])  # facing, clip space
-    valid = valid & (det != 0)
-    if culling == "back":
-        valid = valid & (det > 0)
-    elif culling == "front":
-        valid = valid & (det < 0)
-    if depth_test == "never":
-        valid = valid & False
-    pieces, ok = _clip_near(v, tri)
-    ok = ok & valid[None]
-    tri_index = jnp.broadcast_to(jnp.arange(n_tri, dtype=jnp.int32), (2, n_tri))
-    ftab, itab, ntiles = _setup(
-        pieces.reshape(2 * n_tri, 3, 4), ok.reshape(-1), tri_index.reshape(-1), size, tile
-    )
-    ends = jnp.cumsum(ntiles)
-    starts = ends - ntiles
+    ftab, itab, starts, ends = _bin(pos, tri, size, culling, depth_test, tile)
     with jax.enable_x64(True):
         empty = jnp.uint64(_EMPTY)
         pad = lambda a, fill: jnp.concatenate([a.reshape(-1), jnp.full((1,), fill, a.dtype)])
@@ -397,6 +396,35 @@ def raster_keys(pos, tri, size, culling, primary, order, depth, depth_test, afte
     if dep is not None:
         dep = jnp.where(covered, dep, 1.0).reshape(h_img, w_img)
     return tri_id, dep, keys
+
+
+def _bin(pos, tri, size, culling, depth_test, tile):
+    """Cull, clip and set up triangles; enumerate their (piece, tile) pairs.
+
+    pos: (V, 4) clip positions; tri: (T, 3) int32 (T >= 1). Pieces are interleaved
+    (triangle t gives pieces 2t and 2t + 1), so pair order is primitive submission order.
+    Returns the piece tables of `_setup` and each piece's [start, end) pair range.
+    """
+    n_tri = tri.shape[0]
+    v = pos[jnp.clip(tri, 0, pos.shape[0] - 1)]  # (T, 3, 4)
+    valid = jnp.all(jnp.isfinite(v), axis=(1, 2))
+    det = _det3(v[..., jnp.array([0, 1, 3])])  # facing, clip space
+    valid = valid & (det != 0)
+    if culling == "back":
+        valid = valid & (det > 0)
+    elif culling == "front":
+        valid = valid & (det < 0)
+    if depth_test == "never":
+        valid = valid & False
+    pieces, ok = _clip_near(v, tri)  # (2, T, 3, 4), (2, T)
+    ok = ok & valid[None]
+    tri_index = jnp.broadcast_to(jnp.arange(n_tri, dtype=jnp.int32), (2, n_tri))
+    ftab, itab, ntiles = _setup(
+        jnp.swapaxes(pieces, 0, 1).reshape(2 * n_tri, 3, 4),
+        ok.T.reshape(-1), tri_index.T.reshape(-1), size, tile,
+    )  # fmt: skip
+    ends = jnp.cumsum(ntiles)
+    return ftab, itab, ends - ntiles, ends
 
 
 def next_after(keys: jax.Array) -> jax.Array:

@@ -29,13 +29,16 @@ from ._raster import (
     _SELECT,
     CULLING_MODES,
     Rast,
+    _bin,
+    _chunk_coverage,
+    _Mode,
     check_size,
     depth_at,
     next_after,
     pixel_ndc,
     raster_keys,
 )
-from ._states import States, blend, make_states
+from ._states import States, blend, blend_affine, is_affine, make_states
 from ._texture import construct_mip, texture
 
 
@@ -297,9 +300,17 @@ class _Draw:
     def shade(self, tri_id):
         """(rgba (H, W, 4), alive (H, W)) of the fragments of `tri_id` (0 where none)."""
         w_img, h_img = self.size
-        prog, uni, tri = self.prog, self.uni, self.tri
         covered = (tri_id >= 0).reshape(-1)
         t = jnp.where(covered, tri_id.reshape(-1), 0)
+        rgba, alive = self.shade_at(t, pixel_ndc(self.size).reshape(-1, 2))
+        rgba = jnp.where(covered[:, None], rgba, 0.0).reshape(h_img, w_img, 4)
+        alive = jnp.where(covered, alive, 0.0).reshape(h_img, w_img)
+        return rgba, alive
+
+    def shade_at(self, t, p):
+        """(rgba (N, 4), alive (N,)) of triangles t (N,) int32 (valid indices) at NDC
+        points p (N, 2): the fragment stage for any list of fragments."""
+        prog, uni, tri = self.prog, self.uni, self.tri
         tri_clip = self.clip[tri[t]] if tri.shape[0] else jnp.zeros((t.shape[0], 3, 4))
         k = self.vary.shape[-1]
         tri_vary = self.vary[tri[t]] if tri.shape[0] else jnp.zeros((t.shape[0], 3, k))
@@ -309,13 +320,10 @@ class _Draw:
             return eval_fragment(ctx, p)
 
         # Batch on the last axis (structure of arrays): see `jaxshade._lower`.
-        p = pixel_ndc(self.size).reshape(-1, 2)
         rgba, alive = jax.vmap(one, in_axes=-1, out_axes=-1)(
             p.T, jnp.moveaxis(tri_clip, 0, -1), jnp.moveaxis(tri_vary, 0, -1)
         )
-        rgba = jnp.where(covered[:, None], rgba.T, 0.0).reshape(h_img, w_img, 4)
-        alive = jnp.where(covered, alive, 0.0).reshape(h_img, w_img)
-        return rgba, alive
+        return rgba.T, alive
 
     def write(self, new, old):
         mask = jnp.array(self.st.color_mask)
@@ -344,7 +352,112 @@ def draw_into(d: _Draw, color: jax.Array, depth: jax.Array):
         return out, new_depth
     if st.opaque:
         return _peel_front_to_back(d, color, depth)
+    if not st.depth_write and is_affine(st.blending):
+        return _composite_tiles(d, color, depth), depth
     return _peel_in_order(d, color, depth)
+
+
+_TILE = 4  # side of the rasterizer's tiles, in pixels
+_CHUNK = 4096  # (triangle, tile) pairs composited per step by `_composite_tiles`
+
+
+def _composite_tiles(d: _Draw, color, depth):
+    """Blended draw without depth writes, in one pass: composite every fragment in
+    submission order, however many overlap.
+
+    Each fragment maps its pixel's colour dst -> A · dst + B (`blend_affine`, with the
+    kill's alive flag as coverage), and such maps compose associatively. The draw's
+    (triangle, tile) pairs are enumerated in submission order and taken `_CHUNK` at a
+    time, in order: a chunk's pairs are stable-sorted by tile, shaded, each tile's maps
+    are composed by a segmented associative scan, and the composition is applied to the
+    target once. So the cost is the covered tiles, not the depth of the overlap. The
+    chunks are a bounded `lax.scan` of `lax.cond`s (reverse- and forward-mode AD work;
+    chunks past the last pair cost one test). More pairs than the draw's budget
+    (`max_fragments`, 64 per pixel by default, counted as 16 per pair) raises: nothing
+    is dropped.
+    """
+    st, (w_img, h_img), tri = d.st, d.size, d.tri
+    n_pix, ntx = w_img * h_img, -(-w_img // _TILE)
+    n_tiles = ntx * -(-h_img // _TILE)
+    budget = st.max_fragments or 64 * n_pix
+    # A triangle's <= 2 pieces touch each tile at most once each: never more pairs than
+    # 2 T n_tiles, so small draws get a short loop (and cannot overflow).
+    pairs = min(-(-budget // (_TILE * _TILE)), 2 * tri.shape[0] * n_tiles)
+    n_chunks = -(-pairs // _CHUNK)
+    flat = color.reshape(-1, 4)
+    if tri.shape[0] == 0:
+        return color
+    clip = jax.lax.stop_gradient(d.clip)
+    ftab, itab, starts, ends = _bin(clip, tri, d.size, st.culling, st.depth_test, _TILE)
+    mode = _Mode("none", "first", st.depth_test, jnp.concatenate([depth.reshape(-1), jnp.ones(1)]))
+    off = jnp.arange(_TILE * _TILE, dtype=jnp.int32)
+    mask = jnp.array(st.color_mask)
+
+    def compose(x, y):  # y after x, restarting where y opens a tile's segment
+        (xa, xb, xf), (ya, yb, yf) = x, y
+        f = yf[:, None, None]
+        return jnp.where(f, ya, ya * xa), jnp.where(f, yb, ya * xb + yb), xf | yf
+
+    def run(flat, k):
+        args = (k * _CHUNK, ftab, itab, starts, ends, d.size, _TILE, _CHUNK, mode)
+        inside, _, _, t, tile_id = _chunk_coverage(*args)
+        # Group the chunk by tile, submission order kept within a tile (window space).
+        tile_id = jnp.where(tile_id >= 0, tile_id, n_tiles)
+        tile_id, order = jax.lax.sort((tile_id, jnp.arange(_CHUNK)), is_stable=True)
+        inside, t = inside[order], t[order, 0]
+        px = (tile_id % ntx)[:, None] * _TILE + off % _TILE  # (C, 16) window pixel
+        py = (tile_id // ntx)[:, None] * _TILE + off // _TILE
+        in_window = (px < w_img) & (py < h_img) & (tile_id < n_tiles)[:, None]
+        pix = jnp.where(in_window, py * w_img + px, n_pix)  # the tile's pixels, all
+        ndc = jnp.stack([(px + 0.5) / w_img * 2.0 - 1.0, 1.0 - (py + 0.5) / h_img * 2.0], -1)
+        rgba, alive = _shade_covered(d, jnp.repeat(t, _TILE * _TILE), ndc.reshape(-1, 2),
+                                     inside.reshape(-1))  # fmt: skip
+        rgba = rgba.reshape(_CHUNK, _TILE * _TILE, 4)
+        alive = jnp.where(inside, alive.reshape(_CHUNK, _TILE * _TILE), 0.0)[..., None]
+        a, b = blend_affine(rgba, st.blending)
+        a = jnp.where(mask, 1.0 + alive * (a - 1.0), 1.0)  # killed / uncovered: identity
+        b = jnp.where(mask, alive * b, 0.0)
+        first = jnp.concatenate([jnp.ones((1,), bool), tile_id[1:] != tile_id[:-1]])
+        a, b, _ = jax.lax.associative_scan(compose, (a, b, first))
+        last = jnp.concatenate([tile_id[1:] != tile_id[:-1], jnp.ones((1,), bool)])
+        dst = flat[jnp.minimum(pix, n_pix - 1)]
+        write = jnp.where(last[:, None], pix, n_pix).reshape(-1)
+        return flat.at[write].set((a * dst + b).reshape(-1, 4), mode="drop")
+
+    def body(flat, k):
+        return jax.lax.cond(k * _CHUNK < ends[-1], run, lambda f, _: f, flat, k), None
+
+    flat, _ = jax.lax.scan(body, flat, jnp.arange(n_chunks))
+    over = ends[-1] > pairs
+    flat = eqx.error_if(flat, over, _TOO_MANY_FRAGMENTS.format(budget, pairs))
+    return flat.reshape(h_img, w_img, 4)
+
+
+def _shade_covered(d: _Draw, t, ndc, covered):
+    """`d.shade_at(t, ndc)` (N fragments) where `covered` (N,) bool; zeros elsewhere.
+
+    When at most half the fragments are covered (a triangle's bounding box is at least
+    twice its area), only those are shaded: compacted into a half-size batch.
+    """
+    n = t.shape[0]
+    half = n // 2
+    idx = jnp.nonzero(covered, size=half, fill_value=n - 1)[0]  # (half,) covered first
+
+    def compact():
+        rgba, alive = d.shade_at(t[idx], ndc[idx])
+        keep = covered[idx]  # the fill slots repeat the last fragment: drop them
+        rgba = jnp.zeros((n, 4)).at[jnp.where(keep, idx, n)].set(rgba, mode="drop")
+        return rgba, jnp.zeros((n,)).at[jnp.where(keep, idx, n)].set(alive, mode="drop")
+
+    full = lambda: d.shade_at(t, ndc)
+    return jax.lax.cond(jnp.sum(covered) <= half, compact, full)
+
+
+_TOO_MANY_FRAGMENTS = (
+    "a blended draw covers more than max_fragments={} fragments (counted as 16 per 4x4 "
+    "tile that a triangle's bounding box touches: more than {} tiles); raise "
+    "`max_fragments` of the pass (nothing was dropped: this is an error, not a truncation)"
+)
 
 
 def _layers(d: _Draw, step, carry, depth_of):

@@ -91,6 +91,40 @@ def blend(src: jax.Array, dst: jax.Array, factors: tuple[str, str]) -> jax.Array
     return src * _factor(factors[0], src, dst) + dst * _factor(factors[1], src, dst)
 
 
+# Source factors under which src · F_src is affine in dst channel by channel:
+# (coefficient of dst, constant) as functions of src.
+_SRC_AFFINE = {
+    "destination_color": lambda s: (s, jnp.zeros_like(s)),
+    "one_minus_destination_color": lambda s: (-s, s),
+}
+
+
+def is_affine(factors: tuple[str, str]) -> bool:
+    """Whether blending is dst -> A · dst + B per channel, with A and B from src only.
+
+    Then a pixel's blended fragments compose associatively, so a draw can be composited
+    in one pass (`jaxshade._render`). Not affine: a destination factor that reads dst
+    (dst · dst) and a source factor that reads dst's alpha (couples channels).
+    """
+    src, dst = factors
+    return not dst.startswith(("destination", "one_minus_destination")) and (
+        src in _SRC_AFFINE or not src.startswith(("destination", "one_minus_destination"))
+    )
+
+
+def blend_affine(src: jax.Array, factors: tuple[str, str]):
+    """(A, B) (..., 4) such that `blend(src, dst, factors) == A * dst + B` for every dst.
+
+    Only for `is_affine(factors)`.
+    """
+    s_name, d_name = factors
+    a = _factor(d_name, src, src)  # the destination factor does not read dst here
+    if s_name in _SRC_AFFINE:
+        a_s, b = _SRC_AFFINE[s_name](src)
+        return a + a_s, b
+    return a, src * _factor(s_name, src, src)
+
+
 @dataclass(frozen=True)
 class States:
     """The static render states of one draw (hashable; part of the jit cache key)."""
@@ -102,6 +136,7 @@ class States:
     color_mask: tuple[bool, bool, bool, bool] = (True, True, True, True)
     antialias: bool = True
     max_layers: int = 64
+    max_fragments: int | None = None
 
     @property
     def opaque(self) -> bool:
@@ -116,6 +151,7 @@ def make_states(
     color_mask=(True, True, True, True),
     antialias: bool = True,
     max_layers: int = 64,
+    max_fragments: int | None = None,
 ) -> States:
     """Validate render-state arguments (errors list the valid names) into `States`."""
     factors = blend_factors(blending)
@@ -131,4 +167,11 @@ def make_states(
         raise ValueError(f"`color_mask` must be 4 booleans (R, G, B, A), got {color_mask!r}")
     if int(max_layers) < 1:
         raise ValueError(f"`max_layers` must be >= 1, got {max_layers!r}")
-    return States(factors, test, bool(depth_write), culling, mask, bool(antialias), int(max_layers))
+    if max_fragments is not None and int(max_fragments) < 1:
+        raise ValueError(
+            f"`max_fragments` must be >= 1 (or None: 64 per pixel), got {max_fragments!r}"
+        )
+    return States(
+        factors, test, bool(depth_write), culling, mask, bool(antialias), int(max_layers),
+        None if max_fragments is None else int(max_fragments),
+    )  # fmt: skip

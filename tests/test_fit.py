@@ -264,6 +264,7 @@ def test_cli_fits_a_target_png(tmp_path, capsys):
         (["--fit", "wire_width", "--solver", "sgd"], "unknown solver 'sgd'; valid solvers: "),
         (["--fit", "wire_width", "--init", "colour=1"], "unknown parameter 'colour'"),
         (["--fit", "wire_width", "--mesh", "tepot"], "unknown mesh 'tepot'; valid meshes: "),
+        (["--fit", "wire_width", "--supersample", "0"], "`supersample` must be an integer >= 1"),
     ],
 )  # fmt: skip
 def test_cli_bad_names_exit_2_listing_the_valid_ones(tmp_path, capsys, extra, message):

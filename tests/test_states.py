@@ -589,10 +589,12 @@ def test_unknown_blend_factor_or_depth_test_lists_the_valid_ones():
 
 
 def test_too_many_blended_layers_raises_instead_of_dropping():
+    """A blended draw that writes depth is peeled (its writes change later tests)."""
     a = (-0.75, 0.25, -0.5, 0.5, 0.0, (0.9, 0.2, 0.1, 0.6), True)
     b = (-0.25, 0.75, -0.75, 0.25, 0.0, (0.1, 0.3, 0.9, 0.3), True)
     draw = js.Pass(
-        VCOLOR, quads(a, b), blending="alpha", depth_write=False, max_layers=1, antialias=False
-    )
+        VCOLOR, quads(a, b), blending="alpha", depth_test="always", max_layers=1,
+        antialias=False,
+    )  # fmt: skip
     with pytest.raises(Exception, match=r"more than max_layers=1 overlapping fragments"):
         np.asarray(js.render_passes([draw], SIZE))
