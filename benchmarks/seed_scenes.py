@@ -81,7 +81,13 @@ def main(argv=None):
     print("| scene | triangles | size | fragments / pixel | first call s | per frame ms |")
     print("|---|---|---|---|---|---|")
     for name, fx, params in tqdm(rows, desc="seed scenes", unit="scene"):
-        first, per, tris, mesh = measure(fx, args.size, args.frames, params)
+        try:
+            first, per, tris, mesh = measure(fx, args.size, args.frames, params)
+        except Exception as e:  # the fragment budget: raised, never truncated
+            if "max_fragments" not in str(e):
+                raise
+            tqdm.write(f"| {name} | - | {args.size}² | over the budget | raised | - |")
+            continue
         od = "-"
         if hasattr(fx, "passes") and name.startswith(("particles", "explosion")):
             od = f"{overdraw(fx, mesh, (args.size, args.size), 0.1, params):.1f}"

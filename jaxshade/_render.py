@@ -427,9 +427,9 @@ def _composite_tiles(d: _Draw, color, depth):
     def body(flat, k):
         return jax.lax.cond(k * _CHUNK < ends[-1], run, lambda f, _: f, flat, k), None
 
+    # Checked before the loop (the pair count is known after setup): fail fast.
+    flat = eqx.error_if(flat, ends[-1] > pairs, _TOO_MANY_FRAGMENTS.format(budget, pairs))
     flat, _ = jax.lax.scan(body, flat, jnp.arange(n_chunks))
-    over = ends[-1] > pairs
-    flat = eqx.error_if(flat, over, _TOO_MANY_FRAGMENTS.format(budget, pairs))
     return flat.reshape(h_img, w_img, 4)
 
 
