@@ -7,8 +7,8 @@ rendered with values away from the defaults, a start about 40% off) solved with
 Levenberg-Marquardt (the default) and with optimistix's Nelder-Mead, which is what a user
 of a renderer without gradients would do. For each: the final loss, the renders and wall
 seconds to reach the loss that both reach (the larger of the two final losses, times
-1.01), steps and the total renders. A render is one image (a Jacobian of k parameters
-by forward mode counts as one render carrying k tangents, as `FitResult.renders` does).
+1.01), steps and the total renders, counted as `FitResult.renders` does (a forward-mode
+Jacobian over k parameters counts as 1 + k renders; integer scans count every candidate).
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ def renders_to(res, loss: float):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=128)
-    ap.add_argument("--effects", default="wireframe,waves")
+    ap.add_argument("--effects", default="wireframe,waves,cel")
     args = ap.parse_args(argv)
     names = [n.strip() for n in args.effects.split(",") if n.strip()]
     print(

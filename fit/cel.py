@@ -63,6 +63,7 @@ def round_trip(
     subdivisions: int = 3,
     progress: bool = False,
     report: str | None = None,
+    pyramid: int = 3,
 ) -> dict[str, Any]:
     """Render the target with `HIDDEN`, fit from `START`; return {"result", "errors",
     "seconds"} (the fit's `FitResult`, `errors(...)`, the fit's wall time)."""
@@ -85,6 +86,7 @@ def round_trip(
         solver=solver,
         max_steps=max_steps,
         supersample=supersample,
+        pyramid=pyramid,  # coarse to fine: the relaxed solve then finds the light first
         progress=progress,
         report=report,
         **kw,

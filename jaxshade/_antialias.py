@@ -82,28 +82,58 @@ def _silhouette(nbr: jax.Array, front: jax.Array) -> jax.Array:
     return (nbr < 0) | (other != front[:, None])
 
 
-def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil):
+WALK = 6  # triangles walked from the front one to find the silhouette edge crossed
+
+
+def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil, nbr, horiz, size):
     """Colour changes (delta_a, delta_b) for N pairs of neighbouring pixels (a, b).
 
-    col (N, C); id, dep (N,); p (2, N) NDC pixel centres; `lines` (T, 9); `sil` (T, 3).
-    Written edge by edge on whole arrays (no small-axis reductions: see _lower).
+    col (N, C); id, dep (N,); p (2, N) NDC pixel centres; `lines` (T, 9); `sil` (T, 3);
+    `nbr` (T, 3); `horiz` (N,) bool: b is a's right neighbour (else the one below).
+
+    The segment from the front pixel centre to the other is walked through the mesh
+    (homogeneous NDC): from the front triangle, out through the edge it leaves by, into
+    the triangle across, up to `WALK` triangles, until it leaves through a silhouette
+    edge, at a fraction t of the way. Near the outline of a tessellated surface the
+    silhouette edge is often that of a thin triangle covering no pixel centre, hence the
+    walk. Each edge is blended by one family of pairs only, as in nvdiffrast: horizontal
+    pairs for edges steeper than 45 degrees in window space, vertical pairs for the
+    others (a slanted edge would otherwise be counted twice). Written edge by edge on
+    whole arrays (no small-axis reductions: see _lower).
     """
+    w_img, h_img = size
     a_front = dep_a < dep_b
     front_id = jnp.where(a_front, id_a, id_b)
     ok = (id_a != id_b) & (front_id >= 0)
-    t_front = jnp.where(ok, front_id, 0)
-    c = lines[t_front].T  # (9, N)
-    s = sil[t_front].T  # (3, N)
     pf = jnp.where(a_front, p_a, p_b)
     po = jnp.where(a_front, p_b, p_a)
-    best = jnp.full(id_a.shape, 2.0)
-    for i in range(3):
-        e_f = c[3 * i] * pf[0] + c[3 * i + 1] * pf[1] + c[3 * i + 2]
-        e_o = c[3 * i] * po[0] + c[3 * i + 1] * po[1] + c[3 * i + 2]
-        crosses = (e_o < 0) & (e_f >= 0) & s[i]
-        t = jnp.where(crosses, e_f / jnp.where(crosses, e_f - e_o, 1.0), 2.0)
-        best = jnp.minimum(best, t)  # the first silhouette edge crossed from the front
-    ok = ok & (best <= 1.0)
+    cur = jnp.where(ok, front_id, 0)
+    t_in = jnp.zeros(id_a.shape)
+    best, steep = jnp.full(id_a.shape, 2.0), jnp.zeros(id_a.shape, bool)
+    walking = ok
+    for _ in range(WALK):
+        c, s, n = lines[cur].T, sil[cur].T, nbr[cur].T  # (9, N), (3, N), (3, N)
+        t_out, out_sil, out_nbr = jnp.full(id_a.shape, 2.0), jnp.zeros(id_a.shape, bool), cur
+        out_steep = jnp.zeros(id_a.shape, bool)
+        for i in range(3):
+            e_f = c[3 * i] * pf[0] + c[3 * i + 1] * pf[1] + c[3 * i + 2]
+            e_o = c[3 * i] * po[0] + c[3 * i + 1] * po[1] + c[3 * i + 2]
+            leaving = (e_o < e_f) & (e_o < 0)  # decreasing: the segment exits here
+            t = jnp.where(leaving, e_f / jnp.where(leaving, e_f - e_o, 1.0), 2.0)
+            first = leaving & (t >= t_in - 1e-6) & (t < t_out)
+            t_out = jnp.where(first, t, t_out)
+            out_sil = jnp.where(first, s[i], out_sil)
+            out_nbr = jnp.where(first, n[i], out_nbr)
+            # Window-space normal (a·2/W, b·2/H): a steep edge has the larger x part.
+            is_steep = jnp.abs(c[3 * i]) * h_img >= jnp.abs(c[3 * i + 1]) * w_img
+            out_steep = jnp.where(first, is_steep, out_steep)
+        hit = walking & out_sil & (t_out <= 1.0)
+        best = jnp.where(hit, t_out, best)
+        steep = jnp.where(hit, out_steep, steep)
+        walking = walking & ~out_sil & (t_out <= 1.0) & (out_nbr >= 0)
+        cur = jnp.where(walking, out_nbr, cur)
+        t_in = jnp.where(walking, t_out, t_in)
+    ok = ok & (best <= 1.0) & (steep == horiz)
     t = jnp.where(ok, best, 0.5)[:, None]
     col_f = jnp.where(a_front[:, None], col_a, col_b)
     col_o = jnp.where(a_front[:, None], col_b, col_a)
@@ -115,12 +145,34 @@ def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil):
 BLOCK = 64  # neighbour pairs per candidate block
 
 
-def _pairs(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
-    """Flat pixel indices (a, b) of every horizontal then vertical neighbour pair."""
+def _pairs(h: int, w: int, border: bool):
+    """Flat pixel indices (a, b) of every horizontal then vertical neighbour pair, and
+    whether each is horizontal (b right of a; else b below a). With `border`, then pairs
+    of each border pixel with a virtual pixel just outside the image, numbered H*W + k
+    for k in 0 .. 2(H + W) - 1 (left, right, top, bottom columns / rows)."""
     idx = np.arange(h * w, dtype=np.int32).reshape(h, w)
-    a = np.concatenate([idx[:, :-1].reshape(-1), idx[:-1].reshape(-1)])
-    b = np.concatenate([idx[:, 1:].reshape(-1), idx[1:].reshape(-1)])
-    return a, b
+    a = [idx[:, :-1].reshape(-1), idx[:-1].reshape(-1)]
+    b = [idx[:, 1:].reshape(-1), idx[1:].reshape(-1)]
+    horiz = [np.ones(h * (w - 1), bool), np.zeros((h - 1) * w, bool)]
+    if border:
+        v = h * w + np.arange(2 * (h + w), dtype=np.int32)
+        vl, vr, vt, vb = v[:h], v[h : 2 * h], v[2 * h : 2 * h + w], v[2 * h + w :]
+        a += [vl, idx[:, -1], vt, idx[-1]]
+        b += [idx[:, 0], vr, idx[0], vb]
+        horiz += [np.ones(2 * h, bool), np.zeros(2 * w, bool)]
+    return np.concatenate(a), np.concatenate(b), np.concatenate(horiz)
+
+
+def _virtual(color, behind, h: int, w: int):
+    """Colours (2(H + W), C) and NDC centres (2, 2(H + W)) of the virtual pixels outside
+    the border (order of `_pairs`): what is behind the draw at the adjacent border pixel."""
+    behind = jnp.broadcast_to(behind, color.shape)
+    col = jnp.concatenate([behind[:, 0], behind[:, -1], behind[0], behind[-1]])
+    xs = (np.arange(w) + 0.5) / w * 2 - 1
+    ys = 1 - (np.arange(h) + 0.5) / h * 2
+    px = np.concatenate([np.full(h, -1 - 1 / w), np.full(h, 1 + 1 / w), xs, xs])
+    py = np.concatenate([ys, ys, np.full(w, 1 + 1 / h), np.full(w, -1 - 1 / h)])
+    return col, jnp.asarray(np.stack([px, py]), jnp.float32)
 
 
 def antialias(
@@ -130,6 +182,7 @@ def antialias(
     tri: jax.Array,
     nbr: jax.Array | None = None,
     capacity: int | None = None,
+    behind: jax.Array | None = None,
 ) -> jax.Array:
     """Blend colours across silhouette edges so the image is differentiable there.
 
@@ -142,6 +195,10 @@ def antialias(
     - `nbr`: optional (T, 3) int32 topology from `neighbours(tri)` (computed if None).
     - `capacity`: static number of candidate pixel pairs blended per chunk
       (default 16·(W + H)); more candidates take more chunks.
+    - `behind`: optional (H, W, C) (or broadcastable) colour behind the draw, such as
+      the target before it. With it, an edge between a border pixel's centre and the
+      image border is blended too (against a virtual pixel outside showing `behind`), so
+      geometry that leaves the image keeps its gradients; without it, such edges are not.
 
     **Returns:** (H, W, C) float32, equal to `color` away from silhouette edges.
     """
@@ -156,25 +213,40 @@ def antialias(
     dep = jax.lax.stop_gradient(rast.depth).reshape(-1)
     flat = color.reshape(-1, n_ch)
     p = pixel_ndc((w, h)).reshape(-1, 2).T  # (2, H*W)
-    pa, pb = _pairs(h, w)
+    pa, pb, horiz = _pairs(h, w, behind is not None)
+    n_virtual = 2 * (h + w) if behind is not None else 0
+    if behind is not None:  # virtual pixels outside the border: background, far away
+        v_col, v_p = _virtual(color, jnp.asarray(behind, color.dtype), h, w)
+        flat = jnp.concatenate([flat, v_col])
+        p = jnp.concatenate([p, v_p], axis=1)
+        ids = jnp.concatenate([ids, jnp.full((n_virtual,), -1, ids.dtype)])
+        dep = jnp.concatenate([dep, jnp.ones((n_virtual,), dep.dtype)])
     # Pairs in blocks of BLOCK neighbours; a block is a candidate when one of its pairs
     # shows two different triangles, one of which has a silhouette edge.
     pad = (-pa.shape[0]) % BLOCK  # padding pairs join pixel 0 to itself: they blend nothing
     pa = np.concatenate([pa, np.zeros(pad, np.int32)]).reshape(-1, BLOCK)
     pb = np.concatenate([pb, np.zeros(pad, np.int32)]).reshape(-1, BLOCK)
+    horiz = np.concatenate([horiz, np.zeros(pad, bool)]).reshape(-1, BLOCK)
     n_blocks = pa.shape[0]
     # Per pixel, then per pair with shifted slices (in the order of `_pairs`).
     id2 = rast.tri_id
-    on_sil = (id2 >= 0) & jnp.any(sil, axis=1)[jnp.maximum(id2, 0)]
+    # Triangles within WALK - 1 steps of a silhouette edge (the walk can reach it).
+    near = jnp.any(sil, axis=1)
+    for _ in range(WALK - 1):
+        near = near | jnp.any(near[jnp.maximum(nbr, 0)] & (nbr >= 0), axis=1)
+    on_sil = (id2 >= 0) & near[jnp.maximum(id2, 0)]
     cand_h = (id2[:, :-1] != id2[:, 1:]) & (on_sil[:, :-1] | on_sil[:, 1:])
     cand_v = (id2[:-1] != id2[1:]) & (on_sil[:-1] | on_sil[1:])
-    cand = jnp.concatenate([cand_h.reshape(-1), cand_v.reshape(-1), jnp.zeros(pad, bool)])
+    cand = [cand_h.reshape(-1), cand_v.reshape(-1)]
+    if behind is not None:  # border pixels on a silhouette triangle (order of `_pairs`)
+        cand += [on_sil[:, 0], on_sil[:, -1], on_sil[0], on_sil[-1]]
+    cand = jnp.concatenate([*cand, jnp.zeros(pad, bool)])
     block_cand = jnp.any(cand.reshape(n_blocks, BLOCK), axis=1)  # (n_blocks,)
     cap = int(capacity) if capacity is not None else 16 * (w + h)
     cap = max(1, min(-(-cap // BLOCK), n_blocks))  # in blocks
     rank = jnp.cumsum(block_cand) - 1
     n_cand = rank[-1] + 1
-    pa_j, pb_j = jnp.asarray(pa), jnp.asarray(pb)
+    pa_j, pb_j, horiz_j = jnp.asarray(pa), jnp.asarray(pb), jnp.asarray(horiz)
 
     def chunk(k, delta):
         # Candidate blocks number k*cap .. (k+1)*cap - 1 (usually all of them: k = 0).
@@ -183,8 +255,9 @@ def antialias(
         valid = (jnp.arange(cap) < jnp.sum(mine))[:, None]
         sa = jnp.where(valid, pa_j[sel], 0).reshape(-1)
         sb = jnp.where(valid, pb_j[sel], 0).reshape(-1)
+        hz = horiz_j[sel].reshape(-1)
         da, db = _blend_pairs(flat[sa], flat[sb], ids[sa], ids[sb], dep[sa], dep[sb],
-                              p[:, sa], p[:, sb], lines, sil)  # fmt: skip
+                              p[:, sa], p[:, sb], lines, sil, nbr, hz, (w, h))  # fmt: skip
         return delta.at[sa].add(da).at[sb].add(db)
 
     # Chunks until every candidate is done: nothing is dropped, however long the
@@ -203,4 +276,4 @@ def antialias(
             return jax.lax.scan(body, delta, jnp.arange(1, n_chunks))[0]
 
         delta = jax.lax.cond(n_cand > cap, more, lambda d: d, delta)
-    return (flat + delta).reshape(color.shape)
+    return (flat + delta)[: h * w].reshape(color.shape)

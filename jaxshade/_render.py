@@ -347,7 +347,7 @@ def draw_into(d: _Draw, color: jax.Array, depth: jax.Array):
         out = jnp.where(covered, d.write(rgba, color), color)
         if st.antialias:
             rast = Rast(tri_id, jnp.zeros(tri_id.shape + (3,)), dep)
-            out = antialias(out, rast, d.clip, d.tri, nbr=d.nbr)
+            out = antialias(out, rast, d.clip, d.tri, nbr=d.nbr, behind=color)
         new_depth = jnp.where(covered[..., 0] & st.depth_write, dep, depth)
         return out, new_depth
     if st.opaque:

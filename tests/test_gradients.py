@@ -156,12 +156,6 @@ class Shift2D(js.Shader):
         return self.float4(1.0, 1.0, 1.0, 1.0)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known limit (issue 4): a slanted edge is blended by both pixel-pair families and "
-    "corner pixels by neither, so d(area)/d(offset) is (8, 8) for the quad, (0, 32) for the "
-    "triangle instead of ~0",
-)
 @pytest.mark.parametrize("mesh_name", ["quad", "triangle"])
 def test_2d_translation_matches_supersampled_differences(mesh_name):
     shader, mesh, n = Shift2D(), getattr(js.meshes, mesh_name)(), 16
@@ -185,21 +179,14 @@ def test_2d_translation_matches_supersampled_differences(mesh_name):
     check_edge_gradient(lambda v, s=1: f(v, wts, s), v0, h=4.0 / (n * SUPER))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known limit (issue 4): silhouette gradients of 3-D meshes are 83% off the "
-    "16-sample finite differences (bound 15%)",
-)
 def test_vertex_offset_matches_supersampled_differences():
+    # At this offset the sphere reaches the right border of the image: the edges between
+    # the last column's centres and the border are blended against what is behind the
+    # draw (antialias's `behind`); without that the x derivative is 2x off.
     f = functional(Offset(), SPHERE, CAM, (24, 24), "offset")
     check_edge_gradient(f, (0.1, -0.05, 0.2), h=0.02)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known limit (issue 4): silhouette gradients of 3-D meshes are 25% off the "
-    "16-sample finite differences (bound 15%)",
-)
 def test_cel_thickness_matches_supersampled_differences():
     cel = effects.get("cel-shading")
     f = functional(cel, js.meshes.icosphere(3), cel.default_camera(), (32, 32), "thickness",
@@ -209,8 +196,9 @@ def test_cel_thickness_matches_supersampled_differences():
 
 @pytest.mark.xfail(
     strict=True,
-    reason="known limit (issue 4): silhouette gradients of 3-D meshes are 24% off the "
-    "16-sample finite differences (bound 15%)",
+    reason="known limit (issue 4): 21% off the 16-sample finite differences (bound 15%), "
+    "nearly all from one pixel at a wave crest's fold whose silhouette derivative is 15x "
+    "the supersampled one",
 )
 def test_wave_amplitudes_match_supersampled_differences():
     wv = effects.get("waves", kinds=("directional",) * 3)
