@@ -135,3 +135,19 @@ def get(name: str, **options: Any) -> js.Shader:
             f"effect {name!r} does not take option(s) {bad}; its options: {valid}"
         ) from None
     return cls(**options)
+
+
+def canonical_params(params, valid) -> dict:
+    """{canonical name: value} of `params` (a mapping or None); a name not in `valid`
+    raises ValueError listing the valid ones."""
+    from jaxshade._ops import canonical_name
+
+    out = {}
+    for raw, value in (params or {}).items():
+        name = canonical_name(str(raw))
+        if name not in valid:
+            raise ValueError(
+                f"unknown parameter {raw!r}; valid parameters: {', '.join(sorted(valid))}"
+            )
+        out[name] = value
+    return out

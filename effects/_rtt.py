@@ -26,7 +26,7 @@ import numpy as np
 import jaxshade as js
 from jaxshade._ops import canonical_name
 
-from ._registry import Effect, register
+from ._registry import Effect, canonical_params, register
 
 
 __all__ = [
@@ -141,18 +141,8 @@ class MultiPassEffect(Effect):
         Raises:
             ValueError: a name no pass declares (the message lists the valid ones).
         """
-        valid = self.parameters
         own = js.Shader.parameters.fget(shader)  # type: ignore[union-attr]
-        out = {}
-        for raw, value in (params or {}).items():
-            name = canonical_name(str(raw))
-            if name not in valid:
-                raise ValueError(
-                    f"unknown parameter {raw!r}; valid parameters: {', '.join(sorted(valid))}"
-                )
-            if name in own:
-                out[name] = value
-        return out
+        return {k: v for k, v in canonical_params(params, self.parameters).items() if k in own}
 
     def param_value(self, params: Mapping[str, Any] | None, name: str):
         """The value of parameter `name`: given in `params`, else its default (jnp)."""

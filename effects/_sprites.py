@@ -32,7 +32,7 @@ import numpy as np
 import jaxshade as js
 
 from . import _assets
-from ._registry import Effect, register
+from ._registry import Effect, canonical_params, register
 
 
 __all__ = [
@@ -127,18 +127,7 @@ class _SheetMixin:
 
 
 def _split_params(params: Mapping[str, Any] | None, shader: js.Shader) -> dict[str, Any]:
-    from jaxshade._ops import canonical_name
-
-    valid = shader.parameters
-    out = {}
-    for raw, value in (params or {}).items():
-        name = canonical_name(str(raw))
-        if name not in valid:
-            raise ValueError(
-                f"unknown parameter {raw!r}; valid parameters: {', '.join(sorted(valid))}"
-            )
-        out[name] = value
-    return out
+    return canonical_params(params, shader.parameters)
 
 
 # --------------------------------------------------------------------------------------

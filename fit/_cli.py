@@ -110,3 +110,44 @@ def cli_main(
     if args.report:
         print(f"wrote {args.report}")
     return 0 if res.success else 1
+
+
+def round_trip_main(
+    argv,
+    prog: str,
+    doc: str | None,
+    round_trip: Callable[..., dict],
+    describe: Callable[[dict], str],
+    *,
+    supersample: int,
+    mesh_option: tuple[str, int, str],
+) -> int:
+    """The command line of a round-trip script (fit/cel.py, fit/wireframe.py, ...).
+
+    Parses --size, --supersample, --solver, --max-steps, the script's mesh option
+    (`mesh_option` = (flag, default, help)) and --report, runs `round_trip` with a
+    progress bar, prints `describe(out)` then the loss, steps, renders and time.
+    Returns 0 when the fit succeeded.
+    """
+    import argparse
+
+    flag, default, help_text = mesh_option
+    p = argparse.ArgumentParser(prog=prog, description=(doc or "").splitlines()[0])
+    p.add_argument("--size", type=int, default=48, help="square image size in pixels")
+    p.add_argument("--supersample", type=int, default=supersample,
+                   help="samples per pixel per axis")  # fmt: skip
+    p.add_argument("--solver", default="levenberg-marquardt", choices=SOLVERS)
+    p.add_argument("--max-steps", type=int, default=100)
+    p.add_argument(flag, type=int, default=default, help=help_text)
+    p.add_argument("--report", help="write the report PNG here")
+    args = p.parse_args(argv)
+    mesh_value = getattr(args, flag.lstrip("-").replace("-", "_"))
+    out = round_trip(args.size, args.supersample, args.solver, args.max_steps, mesh_value,
+                     progress=True, report=args.report)  # fmt: skip
+    res = out["result"]
+    print(describe(out))
+    print(
+        f"loss {res.loss:.3g}, {res.steps} steps, {res.renders} renders, "
+        f"{out['seconds']:.1f} s; {res.status}"
+    )
+    return 0 if res.success else 1

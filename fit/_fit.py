@@ -115,8 +115,8 @@ def _fmt(v) -> str:
 
 
 class _MeshData(eqx.Module):
-    """A mesh as (treedef, leaves). `jaxshade.Mesh` flattens differently once a leaf is
-    None, so equinox's partition/combine cannot rebuild it; its treedef is static here."""
+    """A mesh as (treedef, leaves): the mesh's structure (which optional arrays and
+    attributes it has) is a static part of the compiled problem, its arrays are data."""
 
     treedef: Any = eqx.field(static=True)
     leaves: tuple[jax.Array, ...]
@@ -946,3 +946,20 @@ def _run(sess: _Session, z, tf, ints, bnds, integer_search, sizes):
         solved = sess.solve(z, tf, sizes, "")
         z = solved.z
     return z, tf, solved.ok, "; ".join([solved.status] + notes), insensitive
+
+
+def round_trip_fit(shader, mesh, size: int, hidden, start, *, supersample: int = 1, **fit_kw):
+    """Render a size x size target with the `hidden` values, fit from `start`.
+
+    The shared body of the round-trip scripts (fit/cel.py, fit/wireframe.py,
+    fit/waves.py): camera and render keywords are the effect's defaults; `fit_kw` go to
+    `fit` (solver, max_steps, bounds, pyramid, progress, report). Returns (the
+    `FitResult`, the fit's wall seconds, not counting the target).
+    """
+    camera = shader.default_camera()
+    kw = shader.render_kwargs()
+    target = render_target(shader, mesh, camera, (size, size), hidden, supersample, **kw)
+    t0 = _time.perf_counter()
+    res = fit(shader, mesh, camera, target, params=list(hidden), init=start,
+              supersample=supersample, **fit_kw, **kw)  # fmt: skip
+    return res, _time.perf_counter() - t0

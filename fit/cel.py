@@ -13,17 +13,16 @@ stall (see `fit.fit`'s `supersample`).
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
-import time
 from typing import Any
 
 import numpy as np
 
 import jaxshade as js
 
-from ._fit import SOLVERS, fit, render_target
+from ._cli import round_trip_main
+from ._fit import round_trip_fit
 
 
 __all__ = ["HIDDEN", "START", "errors", "main", "round_trip"]
@@ -71,58 +70,27 @@ def round_trip(
 
     shader = effects.get("cel-shading")
     mesh = js.meshes.icosphere(subdivisions)
-    camera = shader.default_camera()
-    kw = shader.render_kwargs()
-    target = render_target(shader, mesh, camera, (size, size), HIDDEN, supersample, **kw)
-    t0 = time.perf_counter()
-    res = fit(
-        shader,
-        mesh,
-        camera,
-        target,
-        params=list(HIDDEN),
-        init=START,
-        bounds=BOUNDS,
-        solver=solver,
-        max_steps=max_steps,
-        supersample=supersample,
-        pyramid=pyramid,  # coarse to fine: the relaxed solve then finds the light first
-        progress=progress,
-        report=report,
-        **kw,
-    )
-    return {"result": res, "errors": errors(res.params), "seconds": time.perf_counter() - t0}
+    res, seconds = round_trip_fit(shader, mesh, size, HIDDEN, START, supersample=supersample,
+                                  bounds=BOUNDS, solver=solver, max_steps=max_steps,
+                                  pyramid=pyramid,  # coarse to fine: finds the light first
+                                  progress=progress, report=report)  # fmt: skip
+    return {"result": res, "errors": errors(res.params), "seconds": seconds}
 
 
 def main(argv=None) -> int:
     """Command line: run `round_trip` and print the fitted values and their errors."""
-    p = argparse.ArgumentParser(
-        prog="python -m jaxshade.fit.cel", description=(__doc__ or "").splitlines()[0]
+    return round_trip_main(
+        argv,
+        "python -m jaxshade.fit.cel",
+        __doc__,
+        round_trip,
+        lambda out: "\n".join(
+            f"{name}: fitted {value} (hidden {HIDDEN[name]}), error {out['errors'][name]:.4g}"
+            for name, value in out["result"].params.items()
+        ),
+        supersample=2,
+        mesh_option=("--subdivisions", 3, "of the icosphere"),
     )
-    p.add_argument("--size", type=int, default=48, help="square image size in pixels")
-    p.add_argument("--supersample", type=int, default=2, help="samples per pixel per axis")
-    p.add_argument("--solver", default="levenberg-marquardt", choices=SOLVERS)
-    p.add_argument("--max-steps", type=int, default=100)
-    p.add_argument("--subdivisions", type=int, default=3, help="of the icosphere")
-    p.add_argument("--report", help="write the report PNG here")
-    args = p.parse_args(argv)
-    out = round_trip(
-        args.size,
-        args.supersample,
-        args.solver,
-        args.max_steps,
-        args.subdivisions,
-        progress=True,
-        report=args.report,
-    )
-    res = out["result"]
-    for name, value in res.params.items():
-        print(f"{name}: fitted {value} (hidden {HIDDEN[name]}), error {out['errors'][name]:.4g}")
-    print(
-        f"loss {res.loss:.3g}, {res.steps} steps, {res.renders} renders, "
-        f"{out['seconds']:.1f} s; {res.status}"
-    )
-    return 0 if res.success else 1
 
 
 if __name__ == "__main__":  # pragma: no cover

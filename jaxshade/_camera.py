@@ -69,14 +69,7 @@ class Camera:
         far: float = 100.0,
     ) -> Camera:
         """A perspective camera at `eye` looking at `target` (`fov_y` in degrees)."""
-        cam = cls(
-            _vec3("eye", eye), _vec3("target", target), _vec3("up", up),
-            jnp.asarray(fov_y, jnp.float32), jnp.asarray(aspect, jnp.float32),
-            jnp.asarray(near, jnp.float32), jnp.asarray(far, jnp.float32),
-            jnp.asarray(2.0, jnp.float32), False,
-        )  # fmt: skip
-        cam._validate()
-        return cam
+        return cls._build(eye, target, up, fov_y, aspect, near, far, 2.0, False)
 
     @classmethod
     def orthographic(
@@ -90,12 +83,13 @@ class Camera:
         far: float = 100.0,
     ) -> Camera:
         """An orthographic camera; the view volume is `width*aspect` x `width` wide."""
-        cam = cls(
-            _vec3("eye", eye), _vec3("target", target), _vec3("up", up),
-            jnp.asarray(45.0, jnp.float32), jnp.asarray(aspect, jnp.float32),
-            jnp.asarray(near, jnp.float32), jnp.asarray(far, jnp.float32),
-            jnp.asarray(width, jnp.float32), True,
-        )  # fmt: skip
+        return cls._build(eye, target, up, 45.0, aspect, near, far, width, True)
+
+    @classmethod
+    def _build(cls, eye, target, up, fov_y, aspect, near, far, width, ortho: bool) -> Camera:
+        f32 = lambda x: jnp.asarray(x, jnp.float32)
+        cam = cls(_vec3("eye", eye), _vec3("target", target), _vec3("up", up), f32(fov_y),
+                  f32(aspect), f32(near), f32(far), f32(width), ortho)  # fmt: skip
         cam._validate()
         return cam
 

@@ -433,36 +433,24 @@ class Mesh:
 
     # -- pytree -------------------------------------------------------------------------
 
-    def tree_flatten(
-        self,
-    ) -> tuple[tuple[Any, ...], tuple[tuple[bool, bool, bool], tuple[str, ...]]]:
-        """Children: positions, triangles, the present optional arrays, the attributes in
-        name order. Aux data: which optional arrays are present, the attribute names."""
-        optional = (self.normals, self.uvs, self.colors)
+    def tree_flatten(self) -> tuple[tuple[Any, ...], tuple[str, ...]]:
+        """Children: positions, triangles, normals, uvs, colors (None where absent: an
+        empty subtree) and the attributes in name order; aux data: the attribute names.
+        The node always has the same children, whatever is None, so filtered trees
+        (`equinox.partition` puts None in the slots it leaves out) rebuild and combine."""
         names = tuple(self.attributes)
         children = (
-            self.positions,
-            self.triangles,
-            *(a for a in optional if a is not None),
+            self.positions, self.triangles, self.normals, self.uvs, self.colors,
             *(self.attributes[n] for n in names),
-        )
-        present = (self.normals is not None, self.uvs is not None, self.colors is not None)
-        return children, (present, names)
+        )  # fmt: skip
+        return children, names
 
     @classmethod
-    def tree_unflatten(
-        cls, aux: tuple[tuple[bool, bool, bool], tuple[str, ...]], children: Sequence[Any]
-    ) -> Mesh:
+    def tree_unflatten(cls, aux: tuple[str, ...], children: Sequence[Any]) -> Mesh:
         """Rebuild a Mesh from `tree_flatten` output, without validation."""
-        present, names = aux
-        it = iter(children)
         obj = object.__new__(cls)
-        obj.positions = next(it)
-        obj.triangles = next(it)
-        obj.normals = next(it) if present[0] else None
-        obj.uvs = next(it) if present[1] else None
-        obj.colors = next(it) if present[2] else None
-        obj.attributes = MappingProxyType({n: next(it) for n in names})
+        obj.positions, obj.triangles, obj.normals, obj.uvs, obj.colors = children[:5]
+        obj.attributes = MappingProxyType(dict(zip(aux, children[5:], strict=True)))
         return obj
 
     def __repr__(self) -> str:

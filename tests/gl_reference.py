@@ -26,34 +26,30 @@ class GLUnavailable(RuntimeError):
     """No OpenGL 3.3 context could be created (moderngl missing, no EGL, no driver)."""
 
 
-_CTX = None
-_CTX_BACKEND = None
-_CTX_ERROR: str | None = None
+def _context_module():
+    """benchmarks/gl_lambert.py, which owns the process-wide context (one piece of code
+    opens it for the benchmark and the tests; the rendering here is independent)."""
+    import importlib.util
+    import pathlib
+    import sys
+
+    name = "_jaxshade_tests_gl_context"
+    if name not in sys.modules:
+        path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "gl_lambert.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        assert spec is not None and spec.loader is not None, path
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
 
 
 def get_context():
     """The shared standalone moderngl context (EGL first, then the default backend)."""
-    global _CTX, _CTX_BACKEND, _CTX_ERROR
-    if _CTX is None and _CTX_ERROR is None:
-        try:
-            import moderngl
-        except Exception as exc:  # ImportError, or a broken binary module
-            _CTX_ERROR = f"moderngl is not importable ({exc})"
-        else:
-            errors = []
-            for backend in ("egl", None):
-                kwargs = {"backend": backend} if backend else {}
-                try:
-                    _CTX = moderngl.create_standalone_context(require=330, **kwargs)
-                    _CTX_BACKEND = backend or "default"
-                    break
-                except Exception as exc:
-                    errors.append(f"{backend or 'default'} backend: {exc}")
-            if _CTX is None:
-                _CTX_ERROR = "no OpenGL 3.3 context: " + "; ".join(errors)
-    if _CTX is None:
-        raise GLUnavailable(_CTX_ERROR)
-    return _CTX
+    try:
+        return _context_module().gl_context()
+    except RuntimeError as exc:
+        raise GLUnavailable(str(exc)) from None
 
 
 def gl_unavailable_reason() -> str | None:
@@ -71,15 +67,7 @@ def gl_available() -> bool:
 
 def gl_info() -> dict | None:
     """Renderer information (e.g. renderer "llvmpipe (LLVM 15.0.6, 256 bits)"), None if no GL."""
-    if not gl_available():
-        return None
-    ctx = get_context()
-    return {
-        "renderer": ctx.info["GL_RENDERER"],
-        "vendor": ctx.info["GL_VENDOR"],
-        "version": ctx.info["GL_VERSION"],
-        "backend": _CTX_BACKEND,
-    }
+    return _context_module().gl_info() if gl_available() else None
 
 
 _VERTEX = """#version 330

@@ -297,3 +297,12 @@ def test_levenberg_marquardt_needs_5x_fewer_renders_than_nelder_mead():
         needed[solver] = hits[0]
         assert len(res.render_counts) == len(res.history) and res.renders >= hits[0]
     assert 5 * needed["levenberg-marquardt"] <= needed["nelder-mead"], needed
+
+
+def test_round_trip_script_command_line(capsys):
+    """`python -m jaxshade.fit.wireframe` (shared parser: fit/_cli.round_trip_main)."""
+    code = wireframe.main(["--size", "16", "--max-steps", "3", "--subdivisions", "1"])
+    out = capsys.readouterr().out
+    assert code in (0, 1)
+    assert "wire_width: fitted " in out and "relative error" in out
+    assert " renders, " in out and " steps, " in out

@@ -241,6 +241,21 @@ def test_pytree_through_jit_and_tree_map():
     np.testing.assert_allclose(np.asarray(out.positions), m.positions + 1.0)
 
 
+def test_equinox_partition_and_combine_keep_the_structure():
+    """Filtered trees put None in the slots they leave out; the node still rebuilds."""
+    import equinox as eqx
+
+    m = meshes.icosphere(1)
+    dyn, static = eqx.partition(m, lambda x: x is m.positions)
+    assert dyn.triangles is None and dyn.normals is None and dyn.positions is m.positions
+    back = eqx.combine(dyn, static)
+    assert back.components() == m.components()
+    np.testing.assert_array_equal(back.triangles, m.triangles)
+    g = jax.grad(lambda d: jnp.sum(eqx.combine(d, static).positions ** 2))(dyn)
+    np.testing.assert_allclose(np.asarray(g.positions), 2 * m.positions, rtol=1e-6)
+    assert g.normals is None
+
+
 def test_grad_with_respect_to_positions():
     m = meshes.icosphere(1)
 
