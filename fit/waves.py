@@ -37,6 +37,7 @@ def round_trip(
     grid: int = 32,
     progress: bool = False,
     report: str | None = None,
+    pyramid: int = 3,
 ) -> dict[str, Any]:
     """Render the target with `HIDDEN`, fit from `START`; return {"result", "errors"
     ((3,) relative errors of the amplitudes), "seconds"}."""
@@ -46,7 +47,8 @@ def round_trip(
     mesh = js.meshes.plane(grid, grid, size=(4.0, 4.0))
     res, seconds = round_trip_fit(shader, mesh, size, HIDDEN, START, supersample=supersample,
                                   solver=solver, max_steps=max_steps, progress=progress,
-                                  report=report)  # fmt: skip
+                                  pyramid=pyramid, report=report)  # fmt: skip
+    # pyramid: coarse to fine; a single 48² level stalls near the start.
     err = np.abs(np.asarray(res.params["amplitude"]) / np.asarray(HIDDEN["amplitude"]) - 1.0)
     return {"result": res, "errors": err, "seconds": seconds}
 

@@ -107,14 +107,12 @@ def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil, n
     ok = (id_a != id_b) & (front_id >= 0)
     pf = jnp.where(a_front, p_a, p_b)
     po = jnp.where(a_front, p_b, p_a)
-    cur = jnp.where(ok, front_id, 0)
-    t_in = jnp.zeros(id_a.shape)
-    best, steep = jnp.full(id_a.shape, 2.0), jnp.zeros(id_a.shape, bool)
-    walking = ok
-    for _ in range(WALK):
+
+    def step(carry, _):
+        cur, t_in, best, steep, walking = carry
         c, s, n = lines[cur].T, sil[cur].T, nbr[cur].T  # (9, N), (3, N), (3, N)
-        t_out, out_sil, out_nbr = jnp.full(id_a.shape, 2.0), jnp.zeros(id_a.shape, bool), cur
-        out_steep = jnp.zeros(id_a.shape, bool)
+        t_out, out_sil, out_nbr = jnp.full(cur.shape, 2.0), jnp.zeros(cur.shape, bool), cur
+        out_steep = jnp.zeros(cur.shape, bool)
         for i in range(3):
             e_f = c[3 * i] * pf[0] + c[3 * i + 1] * pf[1] + c[3 * i + 2]
             e_o = c[3 * i] * po[0] + c[3 * i + 1] * po[1] + c[3 * i + 2]
@@ -133,6 +131,12 @@ def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil, n
         walking = walking & ~out_sil & (t_out <= 1.0) & (out_nbr >= 0)
         cur = jnp.where(walking, out_nbr, cur)
         t_in = jnp.where(walking, t_out, t_in)
+        return (cur, t_in, best, steep, walking), None
+
+    # A scan, not an unrolled loop: one compiled step (compile time), reverse-mode AD.
+    init = (jnp.where(ok, front_id, 0), jnp.zeros(id_a.shape), jnp.full(id_a.shape, 2.0),
+            jnp.zeros(id_a.shape, bool), ok)  # fmt: skip
+    (_, _, best, steep, _), _ = jax.lax.scan(step, init, None, length=WALK)
     ok = ok & (best <= 1.0) & (steep == horiz)
     t = jnp.where(ok, best, 0.5)[:, None]
     col_f = jnp.where(a_front[:, None], col_a, col_b)
