@@ -384,9 +384,10 @@ def _composite_tiles(d: _Draw, color, depth):
     # 2 T n_tiles, so small draws get a short loop (and cannot overflow).
     pairs = min(-(-budget // (_TILE * _TILE)), 2 * tri.shape[0] * n_tiles)
     n_chunks = -(-pairs // _CHUNK)
-    flat = color.reshape(-1, 4)
     if tri.shape[0] == 0:
         return color
+    flat = color.reshape(-1, 4)
+    centres = pixel_ndc(d.size).reshape(-1, 2)
     clip = jax.lax.stop_gradient(d.clip)
     ftab, itab, starts, ends = _bin(clip, tri, d.size, st.culling, st.depth_test, _TILE)
     mode = _Mode("none", "first", st.depth_test, jnp.concatenate([depth.reshape(-1), jnp.ones(1)]))
@@ -409,9 +410,8 @@ def _composite_tiles(d: _Draw, color, depth):
         py = (tile_id // ntx)[:, None] * _TILE + off // _TILE
         in_window = (px < w_img) & (py < h_img) & (tile_id < n_tiles)[:, None]
         pix = jnp.where(in_window, py * w_img + px, n_pix)  # the tile's pixels, all
-        ndc = jnp.stack([(px + 0.5) / w_img * 2.0 - 1.0, 1.0 - (py + 0.5) / h_img * 2.0], -1)
-        rgba, alive = _shade_covered(d, jnp.repeat(t, _TILE * _TILE), ndc.reshape(-1, 2),
-                                     inside.reshape(-1))  # fmt: skip
+        ndc = centres[jnp.minimum(pix, n_pix - 1)].reshape(-1, 2)  # outside: never covered
+        rgba, alive = _shade_covered(d, jnp.repeat(t, _TILE * _TILE), ndc, inside.reshape(-1))
         rgba = rgba.reshape(_CHUNK, _TILE * _TILE, 4)
         alive = jnp.where(inside, alive.reshape(_CHUNK, _TILE * _TILE), 0.0)[..., None]
         a, b = blend_affine(rgba, st.blending)
@@ -441,9 +441,9 @@ def _shade_covered(d: _Draw, t, ndc, covered):
     """
     n = t.shape[0]
     half = n // 2
-    idx = jnp.nonzero(covered, size=half, fill_value=n - 1)[0]  # (half,) covered first
 
     def compact():
+        idx = jnp.nonzero(covered, size=half, fill_value=n - 1)[0]  # (half,) covered first
         rgba, alive = d.shade_at(t[idx], ndc[idx])
         keep = covered[idx]  # the fill slots repeat the last fragment: drop them
         rgba = jnp.zeros((n, 4)).at[jnp.where(keep, idx, n)].set(rgba, mode="drop")
