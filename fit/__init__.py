@@ -16,6 +16,7 @@ from ._fit import (
     FitResult as FitResult,
     downsample as downsample,
     fit as fit,
+    pyramid_levels as pyramid_levels,
     render_target as render_target,
 )
 from ._params import DEFAULT_INTEGER_BOUNDS as DEFAULT_INTEGER_BOUNDS
@@ -29,6 +30,7 @@ __all__ = [
     "cli_main",
     "downsample",
     "fit",
+    "pyramid_levels",
     "render_target",
     "report_image",
 ]

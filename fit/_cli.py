@@ -36,6 +36,16 @@ def _or(value, default):
     return default if value is None else value
 
 
+def _pyramid(text: str) -> int | str:
+    """`--pyramid`: "auto" or an integer (`fit` checks that it is >= 1)."""
+    if str(text).strip().lower() == "auto":
+        return "auto"
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"`--pyramid` must be an integer >= 1 or 'auto', got {text!r}") from None
+
+
 def cli_main(
     args,
     get_effect: Callable[[str], Any],
@@ -49,7 +59,8 @@ def cli_main(
 
     - `args`: an argparse namespace with `effect`, `target`, `fit` (comma-separated
       names), `init` (list of NAME=VALUE or None), `mesh`, `solver`, `max_steps`,
-      `report` (a PNG path or None), and optionally `supersample` (`--supersample`).
+      `report` (a PNG path or None), and optionally `supersample` (`--supersample`)
+      and `pyramid` (`--pyramid`: an integer or "auto").
     - `get_effect(name)`, `parse_size(text)`, `parse_params(items, shader)`,
       `get_mesh(spec, effect)`: the CLI's helpers; they raise its usage error (or
       ValueError) with the valid names.
@@ -94,6 +105,7 @@ def cli_main(
             max_steps=int(args.max_steps),
             report=args.report,
             supersample=int(_or(getattr(args, "supersample", None), 1)),
+            pyramid=_pyramid(_or(getattr(args, "pyramid", None), "1")),
             progress=True,
             **effect.render_kwargs(),
         )

@@ -70,7 +70,7 @@ class FitResult:
     - `steps`: solver steps taken, every phase and pyramid level together.
     - `success`: optimistix reported success for the last solve AND the loss is finite.
     - `history`: the loss after each step (index 0: the start). A coarse pyramid level
-      logs the loss of its own (smaller) images.
+      logs the loss of its own (box-filtered) images.
     - `renders`: image evaluations, derivatives included (see the module docstring).
     - `render_counts`: the cumulative `renders` at each `history` entry.
     - `status`: a readable sentence saying how the fit ended.
@@ -114,27 +114,49 @@ def _fmt(v) -> str:
 # The objective: a static description (hashable) and its data (a pytree of arrays)
 
 
+class _Triangles:
+    """(T, 3) int32 NumPy triangles, hashable by value: a static part of the problem."""
+
+    def __init__(self, tri):
+        self.array = np.ascontiguousarray(np.asarray(tri, np.int32))
+        self._key = (self.array.shape, self.array.tobytes())
+
+    def __hash__(self) -> int:
+        return hash(self._key)
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, _Triangles) and self._key == other._key
+
+
 class _MeshData(eqx.Module):
-    """A mesh as (treedef, leaves): the mesh's structure (which optional arrays and
-    attributes it has) is a static part of the compiled problem, its arrays are data."""
+    """A mesh as (treedef, leaves, triangles): its structure (which optional arrays and
+    attributes it has) and its triangles are static parts of the compiled problem, its
+    float arrays are data. Static triangles keep the mesh's edge topology (for the
+    antialiasing pass) a NumPy constant computed once, not a sort in every render."""
 
     treedef: Any = eqx.field(static=True)
+    triangles: _Triangles = eqx.field(static=True)
     leaves: tuple[jax.Array, ...]
 
     @classmethod
     def of(cls, mesh) -> _MeshData:
-        leaves, treedef = jax.tree_util.tree_flatten(mesh)
-        return cls(treedef, tuple(jnp.asarray(x) for x in leaves))
+        children, aux = mesh.tree_flatten()
+        tri = _Triangles(children[1])
+        children = (children[0], None, *children[2:])
+        leaves, treedef = jax.tree_util.tree_flatten(type(mesh).tree_unflatten(aux, children))
+        return cls(treedef, tri, tuple(jnp.asarray(x) for x in leaves))
 
     def mesh(self):
-        return jax.tree_util.tree_unflatten(self.treedef, self.leaves)
+        m = jax.tree_util.tree_unflatten(self.treedef, self.leaves)
+        m.triangles = self.triangles.array
+        return m
 
 
 class _View(eqx.Module):
     camera: js.Camera
     time: jax.Array  # () float32
-    target: jax.Array  # (H, W, C) float32
-    sqrt_weight: jax.Array  # (H, W, 1) float32
+    target: jax.Array  # (H, W, C) float32: the level's target, zero beyond its size
+    sqrt_weight: jax.Array  # (H, W, 1) float32: its weights, zero beyond its size
 
 
 class _Data(eqx.Module):
@@ -142,13 +164,19 @@ class _Data(eqx.Module):
     tf: Transform
     mesh: _MeshData
     views: tuple[_View, ...]
+    down_y: jax.Array  # (H, H) float32: the level's row box filter, zero rows beyond it
+    down_x: jax.Array  # (W, W) float32: the level's column box filter, likewise
     textures: dict[str, jax.Array]
     background: jax.Array
     transform: jax.Array | None
 
 
 class _Problem(eqx.Module):
-    """What is compiled: the program, the layout of z, the image size, the states."""
+    """What is compiled: the program, the layout of z, the image size, the states.
+
+    Every pyramid level is the same problem: the render stays at full size and the
+    level is data (box filters and targets padded to full size), so one compiled solver
+    step serves all levels."""
 
     prog: Program = eqx.field(static=True)
     packing: Packing = eqx.field(static=True)
@@ -184,12 +212,16 @@ class _Problem(eqx.Module):
         return out
 
     def residuals(self, z: jax.Array, data: _Data) -> jax.Array:
-        """(n,) float32 weighted residuals; their sum of squares is the loss."""
+        """(n,) float32 weighted residuals; their sum of squares is the loss.
+
+        Each (H, W) render is box-filtered to the level's size (the top-left block of
+        an (H, W) array; the identity at full size) before it is compared."""
         imgs = self.images(z, data)
-        parts = [
-            (v.sqrt_weight * (img[..., : self.channels] - v.target)).reshape(-1)
-            for img, v in zip(imgs, data.views, strict=True)
-        ]
+        parts = []
+        for img, v in zip(imgs, data.views, strict=True):
+            level = jnp.einsum("ih,hwc,jw->ijc", data.down_y, img[..., : self.channels],
+                               data.down_x)  # fmt: skip
+            parts.append((v.sqrt_weight * (level - v.target)).reshape(-1))
         return jnp.concatenate(parts)
 
     def loss(self, z: jax.Array, data: _Data) -> jax.Array:
@@ -413,13 +445,16 @@ def _check_options(solver, integer_search, supersample, pyramid, max_steps, kwar
         raise ValueError(f"unknown solver {solver!r}; valid solvers: {', '.join(SOLVERS)}")
     if integer_search not in ("auto", "fixed"):
         raise ValueError(f"`integer_search` must be 'auto' or 'fixed', got {integer_search!r}")
+    if pyramid == "auto":
+        pyramid = 1
     for name, v, least in (
         ("supersample", supersample, 1),
         ("pyramid", pyramid, 1),
         ("max_steps", max_steps, 0),
     ):
         if not isinstance(v, int | np.integer) or v < least:
-            raise ValueError(f"`{name}` must be an integer >= {least}, got {v!r}")
+            also = ' or "auto"' if name == "pyramid" else ""
+            raise ValueError(f"`{name}` must be an integer >= {least}{also}, got {v!r}")
     bad = sorted(set(kwargs) - set(_RENDER_KWARGS))
     if bad:
         raise TypeError(
@@ -486,18 +521,57 @@ def render_target(
     return img.reshape(h, s, w, s, 4).mean(axis=(1, 3)) if s > 1 else img
 
 
-def _level_sizes(size: tuple[int, int], pyramid: int) -> list[tuple[int, int]]:
-    """Coarse to fine: size / 2^(pyramid - 1), ..., size / 2, size."""
+COARSEST = 12
+"""The smallest side, in pixels, of the coarsest level that `pyramid="auto"` makes."""
+
+
+def pyramid_levels(size: tuple[int, int], coarsest: int = COARSEST) -> int:
+    """Number of pyramid levels whose coarsest level's smaller side is at least
+    `coarsest` pixels (and less than twice that, when the image is large enough):
+    1 + floor(log2(min(W, H) / coarsest)), at least 1. 48² gives 3 (12²), 128² gives 4
+    (16²). The cel round trip at 128² stalls with a 32² coarsest level (the light
+    direction trades against the number of bands) and converges with 16²."""
+    side = min(size)
+    return 1 + max(0, int(math.floor(math.log2(side / coarsest)))) if side >= coarsest else 1
+
+
+def _level_sizes(size: tuple[int, int], pyramid) -> list[tuple[int, int]]:
+    """Coarse to fine: size / 2^(pyramid - 1), ..., size / 2, size ("auto": see
+    `pyramid_levels`)."""
     w, h = size
+    if pyramid == "auto":
+        pyramid = pyramid_levels(size)
     return [(max(1, w // 2**j), max(1, h // 2**j)) for j in reversed(range(pyramid))]
 
 
-def _views(cameras, targets, times, mask, size, channels) -> tuple[_View, ...]:
+def _padded(a: np.ndarray, shape: tuple[int, ...]) -> jax.Array:
+    """`a` in the top-left corner of zeros of `shape`, as float32."""
+    out = np.zeros(shape, np.float32)
+    out[tuple(slice(0, n) for n in a.shape)] = a
+    return jnp.asarray(out)
+
+
+def _level_filters(size, full) -> tuple[jax.Array, jax.Array]:
+    """(H, H) and (W, W): the box filters from the full size to the level `size`
+    (`_box_matrix`), padded with zero rows to the full size."""
+    (w, h), (fw, fh) = size, full
+    return _padded(_box_matrix(h, fh), (fh, fh)), _padded(_box_matrix(w, fw), (fw, fw))
+
+
+def _views(cameras, targets, times, mask, size, full, channels) -> tuple[_View, ...]:
+    """The views of the pyramid level `size`: targets and weights box-filtered to it and
+    padded to the `full` size, weights normalised so the loss is the level's MSE."""
     m = downsample(mask[..., None], size)[..., 0]
     total = float(m.sum()) * channels * len(targets)
-    sw = jnp.asarray(np.sqrt(m / total)[..., None], jnp.float32)
+    shape = (full[1], full[0])
+    sw = _padded(np.sqrt(m / total)[..., None], (*shape, 1))
     return tuple(
-        _View(c, jnp.asarray(t, jnp.float32), jnp.asarray(downsample(tg[..., :channels], size)), sw)
+        _View(
+            c,
+            jnp.asarray(t, jnp.float32),
+            _padded(downsample(tg[..., :channels], size), (*shape, channels)),
+            sw,
+        )  # fmt: skip
         for c, tg, t in zip(cameras, targets, times, strict=True)
     )
 
@@ -543,30 +617,36 @@ class _Session:
         self.steps = 0
         self.renders = 0
         self._views: dict[tuple[int, int], tuple[_View, ...]] = {}
+        self._filters: dict[tuple[int, int], tuple[jax.Array, jax.Array]] = {}
 
     def log(self, loss: float) -> None:
         self.history.append(loss)
         self.render_counts.append(self.renders)
 
-    def problem(self, size) -> _Problem:
-        return _Problem(self.prog, self.packing, tuple(size), *self.statics)
+    def problem(self) -> _Problem:
+        return _Problem(self.prog, self.packing, tuple(self.full), *self.statics)
 
     def data(self, size, tf: Transform) -> _Data:
+        """The data of pyramid level `size` (targets, weights, filters) under `tf`."""
         if size not in self._views:
             self._views[size] = self.views_of(size)
+            self._filters[size] = _level_filters(size, self.full)
         b = self.base
+        down_y, down_x = self._filters[size]
         return _Data(
             b["fixed"],
             tf,
             b["mesh"],
             self._views[size],
+            down_y,
+            down_x,
             b["textures"],
             b["background"],
             b["transform"],
         )
 
     def jacobian(self, z, tf) -> tuple[float, np.ndarray]:
-        loss, jac = _jacobian(self.problem(self.full), jnp.asarray(z), self.data(self.full, tf))
+        loss, jac = _jacobian(self.problem(), jnp.asarray(z), self.data(self.full, tf))
         self.renders += 1 + self.packing.size
         return float(loss), np.asarray(jac)
 
@@ -574,7 +654,7 @@ class _Session:
         """Loss at full size for each value of the integer `name`, z otherwise as is:
         chunks of `_SCAN_CHUNK` candidates (the last padded), one render each."""
         sl = self.packing.slices()[name]
-        problem, data = self.problem(self.full), self.data(self.full, tf)
+        problem, data = self.problem(), self.data(self.full, tf)
         out = []
         for i in range(0, len(values), _SCAN_CHUNK):
             chunk = values[i : i + _SCAN_CHUNK]
@@ -597,7 +677,7 @@ class _Session:
         return solved
 
     def _solve_level(self, z0, tf, size, label: str) -> _Solved:
-        problem, data, k = self.problem(size), self.data(size, tf), self.packing.size
+        problem, data, k = self.problem(), self.data(size, tf), self.packing.size
         solver = _make_solver(self.solver, self.rtol, self.atol)
         if self.solver == "levenberg-marquardt":
             fn = _ResidualFn(problem)
@@ -718,7 +798,7 @@ def fit(
     solver: str = "levenberg-marquardt",
     bounds: Mapping[str, tuple] | None = None,
     mask=None,
-    pyramid: int = 1,
+    pyramid: int | str = 1,
     cameras: Sequence[js.Camera] | None = None,
     targets: Sequence[Any] | None = None,
     times: Sequence[float] | None = None,
@@ -751,9 +831,12 @@ def fit(
       solvers stay unconstrained. An integer parameter without bounds is searched in
       `DEFAULT_INTEGER_BOUNDS` = [1, 32].
     - `mask`: (H, W) float weights >= 0 on the pixel residuals (0 leaves a pixel out).
-    - `pyramid`: number of coarse-to-fine levels: level j renders at size / 2^j and
-      compares with the box-downsampled targets (and mask); each level's result starts
-      the next, ending at full size.
+    - `pyramid`: number of coarse-to-fine levels: level j compares the render
+      box-filtered to size / 2^j with the targets (and mask) box-filtered the same way;
+      each level's result starts the next, ending at full size. Every level renders at
+      full size, so the levels share one compiled solver step (a coarse level's step
+      costs a full render; its loss is smoother, not cheaper). "auto": levels down to
+      about `COARSEST` = 12 pixels (`pyramid_levels`).
     - `cameras`, `targets`, `times`: several views fitted at once (their residuals are
       stacked): `targets` has one image per view, `cameras` one camera per view (default
       `camera` for all) and `times` one time per view (default the `time` keyword).
@@ -834,7 +917,7 @@ def fit(
         prog,
         packing,
         base,
-        lambda s: _views(cameras, targets, times, mask_arr, s, channels),
+        lambda s: _views(cameras, targets, times, mask_arr, s, full, channels),
         full,
         solver,
         rtol,

@@ -62,7 +62,7 @@ def round_trip(
     subdivisions: int = 3,
     progress: bool = False,
     report: str | None = None,
-    pyramid: int = 3,
+    pyramid: int | str = "auto",
 ) -> dict[str, Any]:
     """Render the target with `HIDDEN`, fit from `START`; return {"result", "errors",
     "seconds"} (the fit's `FitResult`, `errors(...)`, the fit's wall time)."""
@@ -72,7 +72,7 @@ def round_trip(
     mesh = js.meshes.icosphere(subdivisions)
     res, seconds = round_trip_fit(shader, mesh, size, HIDDEN, START, supersample=supersample,
                                   bounds=BOUNDS, solver=solver, max_steps=max_steps,
-                                  pyramid=pyramid,  # coarse to fine: finds the light first
+                                  pyramid=pyramid,  # coarse to fine (~12 px): light first
                                   progress=progress, report=report)  # fmt: skip
     return {"result": res, "errors": errors(res.params), "seconds": seconds}
 

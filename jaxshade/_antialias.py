@@ -169,7 +169,10 @@ def _pairs(h: int, w: int, border: bool):
 
 def _virtual(color, behind, h: int, w: int):
     """Colours (2(H + W), C) and NDC centres (2, 2(H + W)) of the virtual pixels outside
-    the border (order of `_pairs`): what is behind the draw at the adjacent border pixel."""
+    the border (order of `_pairs`): what is behind the draw at the adjacent border pixel.
+    The centres are `pixel_ndc`'s formula at indices -1 and W (H), in float64 then
+    rounded once: an edge on the image border then sits exactly halfway and blends
+    nothing (a float32 recomputation is an ulp off and leaks ~1e-6)."""
     behind = jnp.broadcast_to(behind, color.shape)
     col = jnp.concatenate([behind[:, 0], behind[:, -1], behind[0], behind[-1]])
     xs = (np.arange(w) + 0.5) / w * 2 - 1

@@ -245,6 +245,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--max-steps", type=int, default=100)
     f.add_argument("--report", help="write a report PNG here")
     f.add_argument(
+        "--pyramid", default="1", metavar="K",
+        help="coarse-to-fine levels: an integer >= 1, or 'auto' (down to about 12 pixels)",
+    )  # fmt: skip
+    f.add_argument(
         "--supersample", type=int, default=1, metavar="N",
         help="render N x N samples per pixel, box-filtered (smoother edge gradients)",
     )  # fmt: skip

@@ -45,6 +45,7 @@ Culling = Literal["back", "front", "none"]
 CULLING_MODES = ("back", "front", "none")
 SUBPIXEL = 16.0  # vertex snapping grid: 1/16 pixel
 MAX_SIZE = 16384  # largest width or height accepted
+TILE = 4  # default side of the binning tiles, in pixels
 
 
 @jax.tree_util.register_dataclass
@@ -308,7 +309,7 @@ def rasterize(
     culling: Culling = "back",
     depth: jax.Array | None = None,
     depth_test: str = "less",
-    tile: int = 4,
+    tile: int = TILE,
     chunk: int = 8192,
 ) -> Rast:
     """Rasterize triangles: visible triangle, barycentrics and depth at every pixel.
@@ -346,15 +347,24 @@ def rasterize(
             raise ValueError(
                 f"`depth` must have shape (H, W) = {(h_img, w_img)}, got {depth.shape}"
             )
+    _check_pos_tri(jnp.asarray(pos), jnp.asarray(tri))
+    return _rasterize_jit(pos, tri, depth, (w_img, h_img), culling, depth_test, tile, chunk)
+
+
+def _rasterize_impl(pos, tri, depth, size, culling, depth_test, tile, chunk) -> Rast:
     primary, order = _SELECT[depth_test]
-    tri_id, dep = raster_keys(pos, tri, (w_img, h_img), culling, primary, order, depth,
-                              depth_test, None, tile, chunk)[:2]  # fmt: skip
+    tri_id, dep = raster_keys(pos, tri, size, culling, primary, order, depth, depth_test,
+                              None, tile, chunk)[:2]  # fmt: skip
     pos = jax.lax.stop_gradient(jnp.asarray(pos, jnp.float32))
     tri = jnp.asarray(tri).astype(jnp.int32)
     if dep is None:
         dep = depth_at(pos, tri, tri_id)
     bary = barycentrics(pos, tri, tri_id)
     return Rast(tri_id=tri_id, bary=bary, depth=dep)
+
+
+# Compiled once per size, modes and shapes: a direct call is not dispatched op by op.
+_rasterize_jit = jax.jit(_rasterize_impl, static_argnums=(3, 4, 5, 6, 7))
 
 
 def raster_keys(pos, tri, size, culling, primary, order, depth, depth_test, after, tile, chunk):

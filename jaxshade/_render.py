@@ -28,6 +28,7 @@ from ._ops import canonical_name
 from ._raster import (
     _SELECT,
     CULLING_MODES,
+    TILE,
     Rast,
     _bin,
     _chunk_coverage,
@@ -357,7 +358,6 @@ def draw_into(d: _Draw, color: jax.Array, depth: jax.Array):
     return _peel_in_order(d, color, depth)
 
 
-_TILE = 4  # side of the rasterizer's tiles, in pixels
 _CHUNK = 4096  # (triangle, tile) pairs composited per step by `_composite_tiles`
 
 
@@ -377,21 +377,21 @@ def _composite_tiles(d: _Draw, color, depth):
     is dropped.
     """
     st, (w_img, h_img), tri = d.st, d.size, d.tri
-    n_pix, ntx = w_img * h_img, -(-w_img // _TILE)
-    n_tiles = ntx * -(-h_img // _TILE)
+    n_pix, ntx = w_img * h_img, -(-w_img // TILE)
+    n_tiles = ntx * -(-h_img // TILE)
     budget = st.max_fragments or 64 * n_pix
     # A triangle's <= 2 pieces touch each tile at most once each: never more pairs than
     # 2 T n_tiles, so small draws get a short loop (and cannot overflow).
-    pairs = min(-(-budget // (_TILE * _TILE)), 2 * tri.shape[0] * n_tiles)
+    pairs = min(-(-budget // (TILE * TILE)), 2 * tri.shape[0] * n_tiles)
     n_chunks = -(-pairs // _CHUNK)
     if tri.shape[0] == 0:
         return color
     flat = color.reshape(-1, 4)
     centres = pixel_ndc(d.size).reshape(-1, 2)
     clip = jax.lax.stop_gradient(d.clip)
-    ftab, itab, starts, ends = _bin(clip, tri, d.size, st.culling, st.depth_test, _TILE)
+    ftab, itab, starts, ends = _bin(clip, tri, d.size, st.culling, st.depth_test, TILE)
     mode = _Mode("none", "first", st.depth_test, jnp.concatenate([depth.reshape(-1), jnp.ones(1)]))
-    off = jnp.arange(_TILE * _TILE, dtype=jnp.int32)
+    off = jnp.arange(TILE * TILE, dtype=jnp.int32)
     mask = jnp.array(st.color_mask)
 
     def compose(x, y):  # y after x, restarting where y opens a tile's segment
@@ -400,20 +400,20 @@ def _composite_tiles(d: _Draw, color, depth):
         return jnp.where(f, ya, ya * xa), jnp.where(f, yb, ya * xb + yb), xf | yf
 
     def run(flat, k):
-        args = (k * _CHUNK, ftab, itab, starts, ends, d.size, _TILE, _CHUNK, mode)
+        args = (k * _CHUNK, ftab, itab, starts, ends, d.size, TILE, _CHUNK, mode)
         inside, _, _, t, tile_id = _chunk_coverage(*args)
         # Group the chunk by tile, submission order kept within a tile (window space).
         tile_id = jnp.where(tile_id >= 0, tile_id, n_tiles)
         tile_id, order = jax.lax.sort((tile_id, jnp.arange(_CHUNK)), is_stable=True)
         inside, t = inside[order], t[order, 0]
-        px = (tile_id % ntx)[:, None] * _TILE + off % _TILE  # (C, 16) window pixel
-        py = (tile_id // ntx)[:, None] * _TILE + off // _TILE
+        px = (tile_id % ntx)[:, None] * TILE + off % TILE  # (C, 16) window pixel
+        py = (tile_id // ntx)[:, None] * TILE + off // TILE
         in_window = (px < w_img) & (py < h_img) & (tile_id < n_tiles)[:, None]
         pix = jnp.where(in_window, py * w_img + px, n_pix)  # the tile's pixels, all
         ndc = centres[jnp.minimum(pix, n_pix - 1)].reshape(-1, 2)  # outside: never covered
-        rgba, alive = _shade_covered(d, jnp.repeat(t, _TILE * _TILE), ndc, inside.reshape(-1))
-        rgba = rgba.reshape(_CHUNK, _TILE * _TILE, 4)
-        alive = jnp.where(inside, alive.reshape(_CHUNK, _TILE * _TILE), 0.0)[..., None]
+        rgba, alive = _shade_covered(d, jnp.repeat(t, TILE * TILE), ndc, inside.reshape(-1))
+        rgba = rgba.reshape(_CHUNK, TILE * TILE, 4)
+        alive = jnp.where(inside, alive.reshape(_CHUNK, TILE * TILE), 0.0)[..., None]
         a, b = blend_affine(rgba, st.blending)
         a = jnp.where(mask, 1.0 + alive * (a - 1.0), 1.0)  # killed / uncovered: identity
         b = jnp.where(mask, alive * b, 0.0)

@@ -53,10 +53,12 @@ def test_unknown_names_exit_2_and_list_valid_ones(args, message, capsys, tmp_pat
 def test_demo_renders_every_effect_with_gallery(tmp_path):
     out = tmp_path / "demo"
     # Animations are checked by test_animate_writes_gif (each costs another compile).
-    assert main(["demo", "--out", str(out), "--size", "16x16", "--frames", "0"]) == 0
+    # 24 x 24, the size of tests/test_effects_seed2.py, which then reuses these compiled
+    # draws (same shader structure, size, states and shapes; time is an input).
+    assert main(["demo", "--out", str(out), "--size", "24x24", "--frames", "0"]) == 0
     for name in effects.names():
         img = js.load_image(out / f"{name}.png")
-        assert img.shape == (16, 16, 4) and np.all(np.isfinite(img))
+        assert img.shape == (24, 24, 4) and np.all(np.isfinite(img))
     page = (out / "index.html").read_text()
     assert all(f"{name}.png" in page for name in effects.names())
 

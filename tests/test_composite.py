@@ -105,8 +105,9 @@ def test_one_pass_equals_layer_peeling():
     d = _render._Draw(prog, SIZE, st, {}, attrs, tri, js.Camera.look_at(), {}, 0.0, jnp.eye(4))
     color = jnp.broadcast_to(jnp.asarray(DST), (H, W, 4))
     depth = jnp.ones((H, W))
-    one = _render._composite_tiles(d, color, depth)
-    peeled, _ = _render._peel_in_order(d, color, depth)
+    # Compiled (op-by-op dispatch of the two loops costs more than their compilation).
+    one = jax.jit(lambda c, z: _render._composite_tiles(d, c, z))(color, depth)
+    peeled, _ = jax.jit(lambda c, z: _render._peel_in_order(d, c, z))(color, depth)
     np.testing.assert_allclose(np.asarray(one), np.asarray(peeled), atol=1e-6)
 
 

@@ -9,7 +9,7 @@ them.
 
 import numpy as np
 import pytest
-from jaxshade.fit import cel, waves, wireframe  # pyright: ignore[reportMissingImports]
+from jaxshade.fit import _fit, cel, waves, wireframe  # pyright: ignore[reportMissingImports]
 from shaders import Lambert
 
 import jaxshade as js
@@ -92,12 +92,24 @@ def test_several_views_and_times_with_a_mask_and_a_pyramid():
     mask[:, :3] = 0.0  # junk there: the fit must not see it
     for t in targets:
         t[:, :3] = np.random.default_rng(0).uniform(size=(8, 3, 4))
-    res = fit.fit(PROBE, QUAD, None, None, params=["color"], cameras=cams, targets=targets,
-                  times=[0.0, 1.0], mask=mask, pyramid=2, progress=False)  # fmt: skip
+    kw = dict(params=["color"], cameras=cams, targets=targets, times=[0.0, 1.0], mask=mask,
+              progress=False)  # fmt: skip
+    assert fit.fit(PROBE, QUAD, None, None, pyramid=1, **kw).success
+    before = dict(js._render.TRACES)
+    res = fit.fit(PROBE, QUAD, None, None, pyramid=2, **kw)
+    assert js._render.TRACES == before  # the 4x4 level reuses the full-size compiled step
     assert res.success, res.status
     assert "pyramid level 2/2, 8x8" in res.status
     np.testing.assert_allclose(res.params["color"], hidden["color"], atol=1e-4)
     assert res.loss < 1e-9
+
+
+def test_pyramid_levels_stop_near_12_pixels():
+    assert [fit.pyramid_levels((n, n)) for n in (8, 12, 23, 24, 48, 128, 256)] == [
+        1, 1, 1, 2, 3, 4, 5]  # fmt: skip
+    assert fit.pyramid_levels((128, 40)) == 2  # the smaller side decides
+    sizes = _fit._level_sizes((128, 128), "auto")
+    assert sizes[0] == (16, 16) and sizes[-1] == (128, 128) and len(sizes) == 4
 
 
 def test_downsample_is_a_box_filter():
@@ -265,6 +277,8 @@ def test_cli_fits_a_target_png(tmp_path, capsys):
         (["--fit", "wire_width", "--init", "colour=1"], "unknown parameter 'colour'"),
         (["--fit", "wire_width", "--mesh", "tepot"], "unknown mesh 'tepot'; valid meshes: "),
         (["--fit", "wire_width", "--supersample", "0"], "`supersample` must be an integer >= 1"),
+        (["--fit", "wire_width", "--pyramid", "two"], "`--pyramid` must be an integer >= 1 or"),
+        (["--fit", "wire_width", "--pyramid", "0"], '`pyramid` must be an integer >= 1 or "auto"'),
     ],
 )  # fmt: skip
 def test_cli_bad_names_exit_2_listing_the_valid_ones(tmp_path, capsys, extra, message):
@@ -301,8 +315,33 @@ def test_levenberg_marquardt_needs_5x_fewer_renders_than_nelder_mead():
 
 def test_round_trip_script_command_line(capsys):
     """`python -m jaxshade.fit.wireframe` (shared parser: fit/_cli.round_trip_main)."""
-    code = wireframe.main(["--size", "16", "--max-steps", "3", "--subdivisions", "1"])
+    # The defaults (48², subdivisions 2) of the round trip above: its compiled fit is reused.
+    code = wireframe.main(["--max-steps", "3"])
     out = capsys.readouterr().out
     assert code in (0, 1)
     assert "wire_width: fitted " in out and "relative error" in out
     assert " renders, " in out and " steps, " in out
+
+
+def test_fit_problem_keeps_triangles_static_so_topology_is_computed_once():
+    """Inside the compiled objective the mesh's triangles are NumPy constants, so the
+    antialiasing pass gets its edge topology from the host cache, not a sort per render."""
+    import jax
+
+    from jaxshade import _render
+    from jaxshade._antialias import neighbours
+
+    mesh = js.meshes.icosphere(1)
+    data = _fit._MeshData.of(mesh)
+    seen = []
+
+    @jax.jit
+    def inside(d):
+        seen.append(_render.mesh_topology(d.mesh()))
+        return d.mesh().positions.sum()
+
+    inside(data)
+    assert isinstance(seen[0], np.ndarray)
+    np.testing.assert_array_equal(seen[0], neighbours(np.asarray(mesh.triangles)))
+    rebuilt = _fit._MeshData.of(mesh).mesh()  # a second fit of the same mesh: same static key
+    assert _fit._MeshData.of(rebuilt).triangles == data.triangles

@@ -256,8 +256,10 @@ def test_output_types():
     assert r.tri_id.shape == (8, 16) and r.tri_id.dtype == jnp.int32
     assert r.bary.shape == (8, 16, 3) and r.bary.dtype == jnp.float32
     assert r.depth.shape == (8, 16) and r.depth.dtype == jnp.float32
-    # Eager (as just called) equals jit.
-    j = js_rast(pos, tri, (16, 8), pad=False)
+    # A direct call (compiled by `rasterize` itself) equals the tests' jit wrapper with
+    # padded shapes; op-by-op execution is checked end to end by
+    # test_render.py::test_jit_equals_eager (under jax.disable_jit).
+    j = js_rast(pos, tri, (16, 8))
     np.testing.assert_array_equal(np.asarray(r.tri_id), j.tri_id)
     np.testing.assert_allclose(np.asarray(r.bary), j.bary, atol=1e-6)
     np.testing.assert_allclose(np.asarray(r.depth), j.depth, atol=1e-7)

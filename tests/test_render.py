@@ -34,13 +34,17 @@ def test_rgb_triangle_matches_interpolated_colours():
 
 
 def test_jit_equals_eager():
+    # Eager (op by op) at 8 x 8 on 20 triangles: every stage, antialiasing included, runs
+    # outside jit (as under a debugger) at a fraction of the dispatch cost of SIZE.
+    small = js.meshes.icosphere(0)
     params = {"ambient": 0.3}
-    fast = render(params)
+    fast = js.render(LAMBERT, small, CAM, (8, 8), params=params)
     with jax.disable_jit():
-        slow = render(params)
+        slow = js.render(LAMBERT, small, CAM, (8, 8), params=params)
+    assert float(np.asarray(fast)[..., 0].std()) > 0.1  # a lit sphere, not a blank image
     np.testing.assert_allclose(fast, slow, atol=1e-5)
     wrapped = jax.jit(lambda a: render({"ambient": a}))(0.3)
-    np.testing.assert_allclose(wrapped, fast, atol=1e-6)
+    np.testing.assert_allclose(wrapped, render(params), atol=1e-6)
 
 
 def test_new_parameter_value_never_retraces():
