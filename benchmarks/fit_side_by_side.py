@@ -6,9 +6,10 @@ The round trips of `jaxshade.fit` (fit/wireframe.py, fit/waves.py, fit/cel.py: a
 rendered with values away from the defaults, a start about 40% off) solved with
 Levenberg-Marquardt (the default) and with optimistix's Nelder-Mead, which is what a user
 of a renderer without gradients would do. For each: the final loss, the renders and wall
-seconds to reach the loss that both reach (the larger of the two final losses, times
-1.01), steps and the total renders, counted as `FitResult.renders` does (a forward-mode
-Jacobian over k parameters counts as 1 + k renders; integer scans count every candidate).
+seconds to reach the loss that both reach at full size (the larger of the two final
+losses, times 1.01; coarse pyramid levels are not compared), steps and the total
+renders, counted as `FitResult.renders` does (a forward-mode Jacobian over k parameters
+counts as 1 + k renders; integer scans count every candidate).
 """
 
 from __future__ import annotations
@@ -24,10 +25,12 @@ ROUND_TRIPS = {"wireframe": wireframe, "waves": waves, "cel": cel}
 STEPS = {"levenberg-marquardt": 100, "nelder-mead": 1500}
 
 
-def renders_to(res, loss: float):
-    """(renders, fraction of the fit's wall time) when the loss first reached `loss`."""
-    for k, (value, n) in enumerate(zip(res.history, res.render_counts, strict=True)):
-        if value <= loss:
+def renders_to(res, loss: float, size: tuple[int, int]):
+    """(renders, fraction of the fit's wall time) when the loss at full `size` first
+    reached `loss` (coarse pyramid levels log losses of filtered images: not compared)."""
+    rows = zip(res.history, res.render_counts, res.history_sizes, strict=True)
+    for k, (value, n, at) in enumerate(rows):
+        if tuple(at) == tuple(size) and value <= loss:
             return n, (k + 1) / len(res.history)
     return None, None
 
@@ -51,7 +54,7 @@ def main(argv=None):
             out[solver] = (rt["result"], time.perf_counter() - t0)
         common = 1.01 * max(r.loss for r, _ in out.values())
         for solver, (res, seconds) in out.items():
-            n, frac = renders_to(res, common)
+            n, frac = renders_to(res, common, (args.size, args.size))
             at = f"{n}" if n is not None else "never"
             sec = f"{frac * seconds:.1f}" if frac is not None else "-"
             tqdm.write(

@@ -12,6 +12,9 @@ structure reuse them) to drive the progress bar, keep the loss history and count
 
 - "levenberg-marquardt" (default): `optimistix.LevenbergMarquardt` on r, as
   `optimistix.least_squares` runs it; its Jacobian is forward mode (`jax.linearize`).
+  It solves for u = s z, each variable scaled by its curvature at the start
+  (`_lm_scale`, Marquardt's scaling), so its first damping is a tenth of the curvature
+  instead of 1 whatever the problem's scale.
 - "bfgs": `optimistix.BFGS` on the loss, as `optimistix.minimise` runs it.
 - "nelder-mead": `optimistix.NelderMead` on the loss, the derivative-free baseline.
 
@@ -73,6 +76,8 @@ class FitResult:
       logs the loss of its own (box-filtered) images.
     - `renders`: image evaluations, derivatives included (see the module docstring).
     - `render_counts`: the cumulative `renders` at each `history` entry.
+    - `history_sizes`: the (W, H) pyramid level of each `history` entry (losses of
+      different levels are of differently filtered images: compare full-size ones).
     - `status`: a readable sentence saying how the fit ended.
     - `insensitive`: fitted parameters whose derivative was exactly zero at every pixel
       at the start; they keep their start values and the solve goes on without them.
@@ -91,6 +96,7 @@ class FitResult:
     start: dict[str, Any] = field(default_factory=dict)
     render_counts: list[int] = field(default_factory=list)
     seconds: float = 0.0
+    history_sizes: list[tuple[int, int]] = field(default_factory=list)
 
     def all_params(self) -> dict[str, Any]:
         """{name: value} of every shader parameter: the start values, then the fitted."""
@@ -230,10 +236,14 @@ class _Problem(eqx.Module):
 
 
 class _ResidualFn(eqx.Module):
-    problem: _Problem
+    """Residuals of the scaled variables u = z * scale (Marquardt's scaling: see
+    `_lm_scale`); `scale` (k,) float32 is traced, so a new scale never recompiles."""
 
-    def __call__(self, z, data):
-        return self.problem.residuals(z, data), None
+    problem: _Problem
+    scale: jax.Array
+
+    def __call__(self, u, data):
+        return self.problem.residuals(u / self.scale, data), None
 
 
 class _LossFn(eqx.Module):
@@ -614,14 +624,17 @@ class _Session:
         self.statics = (channels, culling, antialias, supersample)
         self.history: list[float] = []
         self.render_counts: list[int] = []
+        self.history_sizes: list[tuple[int, int]] = []
         self.steps = 0
         self.renders = 0
         self._views: dict[tuple[int, int], tuple[_View, ...]] = {}
+        self.scale = np.ones(packing.size, np.float32)  # set from the start Jacobian
         self._filters: dict[tuple[int, int], tuple[jax.Array, jax.Array]] = {}
 
-    def log(self, loss: float) -> None:
+    def log(self, loss: float, size: tuple[int, int] | None = None) -> None:
         self.history.append(loss)
         self.render_counts.append(self.renders)
+        self.history_sizes.append(tuple(self.full if size is None else size))
 
     def problem(self) -> _Problem:
         return _Problem(self.prog, self.packing, tuple(self.full), *self.statics)
@@ -671,28 +684,34 @@ class _Session:
         for j, size in enumerate(sizes):
             level = f"pyramid level {j + 1}/{len(sizes)}, " if len(sizes) > 1 else ""
             tag = f"{label}{level}{size[0]}x{size[1]}"
-            solved = self._solve_level(solved.z, tf, size, tag)
+            solved = self._solve_level(solved.z, tf, size, tag, coarse=j < len(sizes) - 1)
             if solved.nonfinite:
                 break
         return solved
 
-    def _solve_level(self, z0, tf, size, label: str) -> _Solved:
+    def _solve_level(self, z0, tf, size, label: str, coarse: bool = False) -> _Solved:
+        """One continuous solve at pyramid level `size`. A `coarse` level (not the last)
+        only starts the next one: it also ends after an accepted step that lowers its
+        loss by less than `COARSE_RTOL` (relative)."""
         problem, data, k = self.problem(), self.data(size, tf), self.packing.size
         solver = _make_solver(self.solver, self.rtol, self.atol)
+        scale = np.ones(k, np.float32)
         if self.solver == "levenberg-marquardt":
-            fn = _ResidualFn(problem)
+            scale = self.scale
+            fn = _ResidualFn(problem, jnp.asarray(scale))
             n = sum(int(np.prod(v.target.shape)) for v in data.views)
             f_struct = jax.ShapeDtypeStruct((n,), jnp.float32)
         else:
             fn = _LossFn(problem)
             f_struct = jax.ShapeDtypeStruct((), jnp.float32)
-        y = jnp.asarray(z0, jnp.float32)
+        y = jnp.asarray(np.asarray(z0, np.float32) * scale)
         if self.solver == "nelder-mead":
             y = tuple(y)
         dynamic, static = eqx.partition(_solver_init(solver, fn, y, data, f_struct), eqx.is_array)
         done, result = _solver_terminate(solver, fn, y, data, dynamic, static)
-        last_good, shrinks = np.asarray(_vector(y)), _shrinks(dynamic)
+        last_good, shrinks = np.asarray(_vector(y)) / scale, _shrinks(dynamic)
         self.bar.set_description(f"fit ({label})")
+        prev = math.inf
         for i in range(self.max_steps):
             if bool(done) or result != optx.RESULTS.successful:
                 break
@@ -708,11 +727,18 @@ class _Session:
                 )
                 status = f"stopped at step {self.steps} ({label}): non-finite value: {what}"
                 return _Solved(last_good, False, status, nonfinite=True)
-            last_good = np.asarray(_vector(y))
-            self.log(loss)
+            last_good = np.asarray(_vector(y)) / scale
+            self.log(loss, size)
             self.bar.update(1)
             self.bar.set_postfix(loss=f"{loss:.3e}")
             done, result = _solver_terminate(solver, fn, y, data, dynamic, static)
+            if coarse and loss < prev < math.inf and prev - loss <= COARSE_RTOL * prev:
+                break  # close enough to start the next level
+            prev = loss
+        else:
+            coarse = False
+        if coarse and bool(result == optx.RESULTS.successful):
+            return _Solved(last_good, True, f"coarse level done ({label})")
         ok = bool(done) and bool(result == optx.RESULTS.successful)
         if ok:
             status = f"converged ({label}; {self.solver}, rtol={self.rtol:g}, atol={self.atol:g})"
@@ -776,6 +802,28 @@ def _freeze_integers(sess: _Session, z, tf, ints, bnds) -> Transform:
     return tf
 
 
+COARSE_RTOL = 1e-3
+"""A coarse pyramid level ends once an accepted step gains less than this (relative)."""
+
+_LM_TAU = 0.1
+"""Levenberg-Marquardt's first damping, relative to each variable's curvature."""
+
+
+def _lm_scale(jac: np.ndarray) -> np.ndarray:
+    """(k,) float32 scale s of the variables that Levenberg-Marquardt solves for, u = s z,
+    from the start Jacobian `jac` (n, k): s_i^2 = tau (J^T J)_ii, so each scaled variable
+    has curvature 1 / tau. optimistix's LM starts with damping 1 whatever the scale of the
+    problem (the trust region's first step size); on a mean-squared-error loss over many
+    pixels (J^T J)_ii is often 1e-3..1e-1, so that first damping is 10-1000x the
+    curvature and the first steps are short gradient steps (the 1-parameter wireframe
+    fit spent 5 of its 13 steps so). Scaled, the first step is 1 / (1 + tau) of the
+    Gauss-Newton step; the trust region still shrinks it when the model is poor.
+    Columns that are zero or not finite keep scale 1."""
+    d = np.sum(np.asarray(jac, np.float64) ** 2, axis=0)
+    ok = np.isfinite(d) & (d > 0)
+    return np.where(ok, np.sqrt(_LM_TAU * np.where(ok, d, 1.0)), 1.0).astype(np.float32)
+
+
 def _insensitive(packing: Packing, jac: np.ndarray) -> list[str]:
     """Names whose Jacobian columns are exactly zero at every pixel."""
     return [n for n, sl in packing.slices().items() if not np.any(jac[:, sl] != 0)]
@@ -836,7 +884,8 @@ def fit(
       each level's result starts the next, ending at full size. Every level renders at
       full size, so the levels share one compiled solver step (a coarse level's step
       costs a full render; its loss is smoother, not cheaper). "auto": levels down to
-      about `COARSEST` = 12 pixels (`pyramid_levels`).
+      about `COARSEST` = 12 pixels (`pyramid_levels`). A level before the last also
+      ends after an accepted step that gains less than `COARSE_RTOL` = 1e-3 (relative).
     - `cameras`, `targets`, `times`: several views fitted at once (their residuals are
       stacked): `targets` has one image per view, `cameras` one camera per view (default
       `camera` for all) and `times` one time per view (default the `time` keyword).
@@ -954,6 +1003,7 @@ def fit(
         start={n: _value(starts[n], infos[n]) for n in infos},
         render_counts=sess.render_counts,
         seconds=_time.perf_counter() - t_start,
+        history_sizes=sess.history_sizes,
     )
     if report is not None:
         from ._report import report_image
@@ -996,6 +1046,7 @@ def _run(sess: _Session, z, tf, ints, bnds, integer_search, sizes):
         for n in ints:
             tf = tf.freeze(slices[n], float(sess.packing.from_z(jnp.asarray(z), tf)[n][0]))
     start_loss, jac = sess.jacobian(z, tf)
+    sess.scale = _lm_scale(jac)
     sess.log(start_loss)
     frozen = np.asarray(tf.frozen)
     insensitive = [n for n in _insensitive(sess.packing, jac) if not np.all(frozen[slices[n]])]

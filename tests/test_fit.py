@@ -68,6 +68,41 @@ def test_wireframe_round_trip_recovers_line_width():
     out = wireframe.round_trip(size=48)
     assert out["result"].success, out["result"].status
     assert out["error"] < 0.03, out["result"].params
+    # Marquardt's scaling (`_lm_scale`): 6 steps here; unscaled, optimistix's first
+    # damping of 1 made the first steps short gradient steps (13 steps).
+    assert out["result"].steps <= 8, out["result"].steps
+
+
+def test_lm_scale_is_the_square_root_of_tau_times_the_curvature():
+    jac = np.array([[3.0, 0.0, np.nan], [4.0, 0.0, 1.0]])
+    s = _fit._lm_scale(jac)
+    np.testing.assert_allclose(s, [np.sqrt(_fit._LM_TAU * 25.0), 1.0, 1.0], rtol=1e-6)
+
+
+def test_a_coarse_level_ends_when_its_steps_stop_gaining(monkeypatch):
+    cams = [js.Camera.look_at(eye=(0.0, 0.0, 3.0))]
+    hidden = {"color": (0.2, 0.6, 0.3)}
+    targets = [fit.render_target(PROBE, QUAD, cams[0], (8, 8), hidden)]
+    kw = dict(params=["color"], cameras=cams, targets=targets, pyramid=2, progress=False,
+              init={"color": (0.9, 0.1, 0.8)})  # fmt: skip
+    solve_level, coarse_steps = _fit._Session._solve_level, []
+
+    def spy(self, *args, coarse=False, **kwargs):
+        before = self.steps
+        out = solve_level(self, *args, coarse=coarse, **kwargs)
+        if coarse:
+            coarse_steps.append(self.steps - before)
+        return out
+
+    monkeypatch.setattr(_fit._Session, "_solve_level", spy)
+    for rtol in (0.0, 1.0):
+        monkeypatch.setattr(_fit, "COARSE_RTOL", rtol)
+        res = fit.fit(PROBE, QUAD, None, None, **kw)
+        assert res.success and res.loss < 1e-9, res.status
+    # rtol 0: the coarse level runs to optimistix's tolerances; rtol 1: it ends at its
+    # first accepted step that lowers the loss (after optimistix's first step, which
+    # evaluates the start).
+    assert coarse_steps[1] == 2 < coarse_steps[0], coarse_steps
 
 
 def test_waves_round_trip_recovers_three_amplitudes():
@@ -100,6 +135,10 @@ def test_several_views_and_times_with_a_mask_and_a_pyramid():
     assert js._render.TRACES == before  # the 4x4 level reuses the full-size compiled step
     assert res.success, res.status
     assert "pyramid level 2/2, 8x8" in res.status
+    sizes = res.history_sizes
+    assert len(sizes) == len(res.history) and sizes[0] == sizes[-1] == (8, 8)
+    coarse = [i for i, at in enumerate(sizes) if at == (4, 4)]  # the 4x4 level's steps
+    assert coarse and 0 < min(coarse) and max(coarse) < len(sizes) - 1
     np.testing.assert_allclose(res.params["color"], hidden["color"], atol=1e-4)
     assert res.loss < 1e-9
 
