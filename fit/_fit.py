@@ -634,7 +634,8 @@ class _Session:
     def log(self, loss: float, size: tuple[int, int] | None = None) -> None:
         self.history.append(loss)
         self.render_counts.append(self.renders)
-        self.history_sizes.append(tuple(self.full if size is None else size))
+        w, h = self.full if size is None else size
+        self.history_sizes.append((int(w), int(h)))
 
     def problem(self) -> _Problem:
         return _Problem(self.prog, self.packing, tuple(self.full), *self.statics)
