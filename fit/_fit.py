@@ -541,8 +541,7 @@ def pyramid_levels(size: tuple[int, int], coarsest: int = COARSEST) -> int:
     1 + floor(log2(min(W, H) / coarsest)), at least 1. 48² gives 3 (12²), 128² gives 4
     (16²). The cel round trip at 128² stalls with a 32² coarsest level (the light
     direction trades against the number of bands) and converges with 16²."""
-    side = min(size)
-    return 1 + max(0, int(math.floor(math.log2(side / coarsest)))) if side >= coarsest else 1
+    return 1 + max(0, math.floor(math.log2(min(size) / coarsest)))
 
 
 def _level_sizes(size: tuple[int, int], pyramid) -> list[tuple[int, int]]:
@@ -627,9 +626,9 @@ class _Session:
         self.history_sizes: list[tuple[int, int]] = []
         self.steps = 0
         self.renders = 0
-        self._views: dict[tuple[int, int], tuple[_View, ...]] = {}
+        # Per pyramid level: its views and its (H, H), (W, W) box filters.
+        self._levels: dict[tuple[int, int], tuple[tuple[_View, ...], jax.Array, jax.Array]] = {}
         self.scale = np.ones(packing.size, np.float32)  # set from the start Jacobian
-        self._filters: dict[tuple[int, int], tuple[jax.Array, jax.Array]] = {}
 
     def log(self, loss: float, size: tuple[int, int] | None = None) -> None:
         self.history.append(loss)
@@ -642,16 +641,15 @@ class _Session:
 
     def data(self, size, tf: Transform) -> _Data:
         """The data of pyramid level `size` (targets, weights, filters) under `tf`."""
-        if size not in self._views:
-            self._views[size] = self.views_of(size)
-            self._filters[size] = _level_filters(size, self.full)
+        if size not in self._levels:
+            self._levels[size] = (self.views_of(size), *_level_filters(size, self.full))
         b = self.base
-        down_y, down_x = self._filters[size]
+        views, down_y, down_x = self._levels[size]
         return _Data(
             b["fixed"],
             tf,
             b["mesh"],
-            self._views[size],
+            views,
             down_y,
             down_x,
             b["textures"],
@@ -733,13 +731,10 @@ class _Session:
             self.bar.update(1)
             self.bar.set_postfix(loss=f"{loss:.3e}")
             done, result = _solver_terminate(solver, fn, y, data, dynamic, static)
-            if coarse and loss < prev < math.inf and prev - loss <= COARSE_RTOL * prev:
-                break  # close enough to start the next level
+            gain_small = loss < prev < math.inf and prev - loss <= COARSE_RTOL * prev
+            if coarse and gain_small and bool(result == optx.RESULTS.successful):
+                return _Solved(last_good, True, f"coarse level done ({label})")
             prev = loss
-        else:
-            coarse = False
-        if coarse and bool(result == optx.RESULTS.successful):
-            return _Solved(last_good, True, f"coarse level done ({label})")
         ok = bool(done) and bool(result == optx.RESULTS.successful)
         if ok:
             status = f"converged ({label}; {self.solver}, rtol={self.rtol:g}, atol={self.atol:g})"

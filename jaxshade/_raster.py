@@ -347,7 +347,7 @@ def rasterize(
             raise ValueError(
                 f"`depth` must have shape (H, W) = {(h_img, w_img)}, got {depth.shape}"
             )
-    _check_pos_tri(jnp.asarray(pos), jnp.asarray(tri))
+    # `raster_keys` checks pos and tri while it is traced (a ValueError, before any work).
     return _rasterize_jit(pos, tri, depth, (w_img, h_img), culling, depth_test, tile, chunk)
 
 

@@ -53,8 +53,9 @@ def test_unknown_names_exit_2_and_list_valid_ones(args, message, capsys, tmp_pat
 def test_demo_renders_every_effect_with_gallery(tmp_path):
     out = tmp_path / "demo"
     # Animations are checked by test_animate_writes_gif (each costs another compile).
-    # 24 x 24, the size of tests/test_effects_seed2.py, which then reuses these compiled
-    # draws (same shader structure, size, states and shapes; time is an input).
+    # 24 x 24, the size of tests/test_effects_seed2.py, which reuses these compiled draws
+    # when it runs in the same process (same shader structure, size, states and shapes;
+    # time is an input): always without xdist, when the worker is shared with it.
     assert main(["demo", "--out", str(out), "--size", "24x24", "--frames", "0"]) == 0
     for name in effects.names():
         img = js.load_image(out / f"{name}.png")
