@@ -2,7 +2,8 @@
 
     python benchmarks/fit_side_by_side.py [--size 128] [--effects wireframe,waves,cel]
 
-The round trips of `jaxshade.fit` (fit/wireframe.py, fit/waves.py, fit/cel.py: a target
+The round trips of `jaxshade.fit` (fit/wireframe.py, with and without its colours,
+fit/waves.py, fit/cel.py: a target
 rendered with values away from the defaults, a start about 40% off) solved with
 Levenberg-Marquardt (the default) and with optimistix's Nelder-Mead, which is what a user
 of a renderer without gradients would do. For each: the final loss, the renders and wall
@@ -21,7 +22,13 @@ from jaxshade.fit import cel, waves, wireframe  # pyright: ignore[reportMissingI
 from tqdm import tqdm
 
 
-ROUND_TRIPS = {"wireframe": wireframe, "waves": waves, "cel": cel}
+ROUND_TRIPS = {
+    "wireframe": wireframe.round_trip,
+    "wireframe-colors": lambda **kw: wireframe.round_trip(colors=True, **kw),
+    "waves": waves.round_trip,
+    "cel": cel.round_trip,
+}
+"""The round trips compared: wireframe-colors fits the line width and both colours."""
 STEPS = {"levenberg-marquardt": 100, "nelder-mead": 1500}
 
 
@@ -38,7 +45,7 @@ def renders_to(res, loss: float, size: tuple[int, int]):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=128)
-    ap.add_argument("--effects", default="wireframe,waves,cel")
+    ap.add_argument("--effects", default=",".join(ROUND_TRIPS))
     args = ap.parse_args(argv)
     names = [n.strip() for n in args.effects.split(",") if n.strip()]
     print(
@@ -50,7 +57,7 @@ def main(argv=None):
         out = {}
         for solver, steps in STEPS.items():
             t0 = time.perf_counter()
-            rt = ROUND_TRIPS[name].round_trip(size=args.size, solver=solver, max_steps=steps)
+            rt = ROUND_TRIPS[name](size=args.size, solver=solver, max_steps=steps)
             out[solver] = (rt["result"], time.perf_counter() - t0)
         common = 1.01 * max(r.loss for r, _ in out.values())
         for solver, (res, seconds) in out.items():

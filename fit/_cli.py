@@ -133,13 +133,15 @@ def round_trip_main(
     *,
     supersample: int,
     mesh_option: tuple[str, int, str],
+    switches: tuple[tuple[str, str], ...] = (),
 ) -> int:
     """The command line of a round-trip script (fit/cel.py, fit/wireframe.py, ...).
 
     Parses --size, --supersample, --solver, --max-steps, the script's mesh option
-    (`mesh_option` = (flag, default, help)) and --report, runs `round_trip` with a
-    progress bar, prints `describe(out)` then the loss, steps, renders and time.
-    Returns 0 when the fit succeeded.
+    (`mesh_option` = (flag, default, help)), its on/off `switches` ((flag, help) pairs,
+    passed to `round_trip` as keywords named after the flag) and --report, runs
+    `round_trip` with a progress bar, prints `describe(out)` then the loss, steps,
+    renders and time. Returns 0 when the fit succeeded.
     """
     import argparse
 
@@ -152,10 +154,14 @@ def round_trip_main(
     p.add_argument("--max-steps", type=int, default=100)
     p.add_argument(flag, type=int, default=default, help=help_text)
     p.add_argument("--report", help="write the report PNG here")
+    for switch, switch_help in switches:
+        p.add_argument(switch, action="store_true", help=switch_help)
     args = p.parse_args(argv)
-    mesh_value = getattr(args, flag.lstrip("-").replace("-", "_"))
+    dest = lambda f: f.lstrip("-").replace("-", "_")
+    mesh_value = getattr(args, dest(flag))
+    on = {dest(f): getattr(args, dest(f)) for f, _ in switches}
     out = round_trip(args.size, args.supersample, args.solver, args.max_steps, mesh_value,
-                     progress=True, report=args.report)  # fmt: skip
+                     progress=True, report=args.report, **on)  # fmt: skip
     res = out["result"]
     print(describe(out))
     print(

@@ -14,7 +14,8 @@ structure reuse them) to drive the progress bar, keep the loss history and count
   `optimistix.least_squares` runs it; its Jacobian is forward mode (`jax.linearize`).
   It solves for u = s z, each variable scaled by its curvature at the start
   (`_lm_scale`, Marquardt's scaling), so its first damping is a tenth of the curvature
-  instead of 1 whatever the problem's scale.
+  instead of 1 whatever the problem's scale. It also ends, as converged, after
+  `STALL_STEPS` steps in a row that gain no more than `rtol` (relative).
 - "bfgs": `optimistix.BFGS` on the loss, as `optimistix.minimise` runs it.
 - "nelder-mead": `optimistix.NelderMead` on the loss, the derivative-free baseline.
 
@@ -677,13 +678,15 @@ class _Session:
             self.renders += _SCAN_CHUNK
         return np.concatenate(out)
 
-    def solve(self, z, tf, sizes, label: str) -> _Solved:
-        """The continuous solve through the pyramid `sizes`, each level from the last."""
+    def solve(self, z, tf, sizes, label: str, rough: bool = False) -> _Solved:
+        """The continuous solve through the pyramid `sizes`, each level from the last.
+        `rough`: the last level too ends early, as a coarse level does."""
         solved = _Solved(np.asarray(z), True, "")
         for j, size in enumerate(sizes):
             level = f"pyramid level {j + 1}/{len(sizes)}, " if len(sizes) > 1 else ""
             tag = f"{label}{level}{size[0]}x{size[1]}"
-            solved = self._solve_level(solved.z, tf, size, tag, coarse=j < len(sizes) - 1)
+            coarse = rough or j < len(sizes) - 1
+            solved = self._solve_level(solved.z, tf, size, tag, coarse=coarse)
             if solved.nonfinite:
                 break
         return solved
@@ -691,7 +694,10 @@ class _Session:
     def _solve_level(self, z0, tf, size, label: str, coarse: bool = False) -> _Solved:
         """One continuous solve at pyramid level `size`. A `coarse` level (not the last)
         only starts the next one: it also ends after an accepted step that lowers its
-        loss by less than `COARSE_RTOL` (relative)."""
+        loss by less than `COARSE_RTOL` (relative). Levenberg-Marquardt also ends, as
+        converged, after `STALL_STEPS` steps in a row that lower the loss by no more than
+        `rtol` (relative): at the loss's float32 floor its trust region otherwise shrinks
+        through many rejected trials, a Jacobian each, before optimistix's test passes."""
         problem, data, k = self.problem(), self.data(size, tf), self.packing.size
         solver = _make_solver(self.solver, self.rtol, self.atol)
         scale = np.ones(k, np.float32)
@@ -710,7 +716,7 @@ class _Session:
         done, result = _solver_terminate(solver, fn, y, data, dynamic, static)
         last_good, shrinks = np.asarray(_vector(y)) / scale, _shrinks(dynamic)
         self.bar.set_description(f"fit ({label})")
-        prev = math.inf
+        prev, stalled = math.inf, 0
         for i in range(self.max_steps):
             if bool(done) or result != optx.RESULTS.successful:
                 break
@@ -731,10 +737,18 @@ class _Session:
             self.bar.update(1)
             self.bar.set_postfix(loss=f"{loss:.3e}")
             done, result = _solver_terminate(solver, fn, y, data, dynamic, static)
+            going = bool(result == optx.RESULTS.successful)
             gain_small = loss < prev < math.inf and prev - loss <= COARSE_RTOL * prev
-            if coarse and gain_small and bool(result == optx.RESULTS.successful):
+            if coarse and gain_small and going:
                 return _Solved(last_good, True, f"coarse level done ({label})")
-            prev = loss
+            stalled = stalled + 1 if prev < math.inf and loss >= prev * (1 - self.rtol) else 0
+            if self.solver == "levenberg-marquardt" and stalled >= STALL_STEPS and going:
+                status = (
+                    f"converged ({label}; {self.solver}: {STALL_STEPS} steps in a row lowered "
+                    f"the loss by no more than rtol={self.rtol:g})"
+                )
+                return _Solved(last_good, True, status)
+            prev = min(prev, loss)
         ok = bool(done) and bool(result == optx.RESULTS.successful)
         if ok:
             status = f"converged ({label}; {self.solver}, rtol={self.rtol:g}, atol={self.atol:g})"
@@ -772,7 +786,7 @@ def _finite(x: np.ndarray) -> np.ndarray:
 
 def _integer_phase(sess: _Session, z, tf, ints, bnds, sizes):
     """Relaxed solve, scans, final solve (see `fit`). Returns (z, tf, solved)."""
-    relaxed = sess.solve(z, tf, sizes, "relaxed integers, ")
+    relaxed = sess.solve(z, tf, sizes[:-1] or sizes, "relaxed integers, ", rough=True)
     if relaxed.nonfinite:
         return relaxed.z, tf, relaxed
     z = relaxed.z
@@ -798,8 +812,11 @@ def _freeze_integers(sess: _Session, z, tf, ints, bnds) -> Transform:
     return tf
 
 
-COARSE_RTOL = 1e-3
+COARSE_RTOL = 1e-2
 """A coarse pyramid level ends once an accepted step gains less than this (relative)."""
+
+STALL_STEPS = 3
+"""Levenberg-Marquardt ends after this many steps in a row without a gain above rtol."""
 
 _LM_TAU = 0.1
 """Levenberg-Marquardt's first damping, relative to each variable's curvature."""
@@ -881,7 +898,7 @@ def fit(
       full size, so the levels share one compiled solver step (a coarse level's step
       costs a full render; its loss is smoother, not cheaper). "auto": levels down to
       about `COARSEST` = 12 pixels (`pyramid_levels`). A level before the last also
-      ends after an accepted step that gains less than `COARSE_RTOL` = 1e-3 (relative).
+      ends after an accepted step that gains less than `COARSE_RTOL` = 1e-2 (relative).
     - `cameras`, `targets`, `times`: several views fitted at once (their residuals are
       stacked): `targets` has one image per view, `cameras` one camera per view (default
       `camera` for all) and `times` one time per view (default the `time` keyword).
@@ -902,10 +919,14 @@ def fit(
 
     Integer parameters (`ParamInfo.integer`, e.g. cel shading's `levels`), with
     integer_search="auto", in three phases: (1) a relaxed solve, where each integer is a
-    continuous value in its bounds, solved with the others (all pyramid levels: a
-    shader's integer is a float uniform, and the step-like ops it feeds have surrogate
-    derivatives); (2) a scan: each integer in turn is set to every candidate in its
-    bounds and the loss at the relaxed solution is scored (coarse to fine beyond 64
+    continuous value in its bounds, solved with the others (a shader's integer is a
+    float uniform, and the step-like ops it feeds have surrogate derivatives), on the
+    coarse pyramid levels only, or at full size without a pyramid, every level ending
+    as a coarse level does (a relaxed solution only has to bring the integers' scan
+    near; a fractional band count is not an image the target can match, so solving it
+    to the end at full size used to cost most of the cel fit for a 0.6% gain); (2) a
+    scan at full size: each integer in turn is set to every candidate in its bounds
+    and the loss at the relaxed solution is scored (coarse to fine beyond 64
     candidates); the best is kept; (3) the continuous solve at full size with the
     integers fixed, then one more scan there and, if it moves an integer, one more
     solve. Cost: two scans of one render per candidate (one compiled `lax.map` per 16

@@ -52,9 +52,20 @@ def probe_result():
 # Round trips
 
 
-def test_cel_round_trip_recovers_thickness_levels_light_and_ambient():
+def test_cel_round_trip_recovers_thickness_levels_light_and_ambient(monkeypatch):
+    solve_level, solves = _fit._Session._solve_level, []
+
+    def spy(self, z0, tf, size, label, coarse=False):
+        solves.append((label.split(",")[0], tuple(size), coarse))
+        return solve_level(self, z0, tf, size, label, coarse=coarse)
+
+    monkeypatch.setattr(_fit._Session, "_solve_level", spy)
     out = cel.round_trip(size=48, supersample=2)
     res, err = out["result"], out["errors"]
+    # The relaxed solve runs on the coarse levels only (12², 24²), each ending early;
+    # then the integers are scanned and the solve with them fixed runs at full size.
+    relaxed = [("relaxed integers", (n, n), True) for n in (12, 24)]
+    assert solves[:3] == [*relaxed, ("integers fixed", (48, 48), False)], solves
     assert res.success, res.status
     assert isinstance(res.params["levels"], int)
     assert err["levels"] == 0, res.params
@@ -71,6 +82,17 @@ def test_wireframe_round_trip_recovers_line_width():
     # Marquardt's scaling (`_lm_scale`): 6 steps here; unscaled, optimistix's first
     # damping of 1 made the first steps short gradient steps (13 steps).
     assert out["result"].steps <= 8, out["result"].steps
+
+
+def test_wireframe_round_trip_recovers_line_width_and_colours():
+    out = wireframe.round_trip(size=48, colors=True)
+    res = out["result"]
+    assert res.success, res.status
+    assert set(res.params) == {"wire_width", "wire_color", "surface_color"}
+    assert out["error"] < 0.03, res.params
+    for name, hidden in wireframe.HIDDEN_COLORS.items():
+        np.testing.assert_allclose(res.params[name], hidden, atol=0.01)
+    assert out["color_error"] < 0.01
 
 
 def test_lm_scale_is_the_square_root_of_tau_times_the_curvature():
@@ -103,6 +125,23 @@ def test_a_coarse_level_ends_when_its_steps_stop_gaining(monkeypatch):
     # first accepted step that lowers the loss (after optimistix's first step, which
     # evaluates the start).
     assert coarse_steps[1] == 2 < coarse_steps[0], coarse_steps
+
+
+def test_levenberg_marquardt_ends_after_steps_without_gain(monkeypatch):
+    """At a loss floor (here simulated: every step reports the first step's loss) the
+    solve ends as converged after `STALL_STEPS` steps in a row without a gain."""
+    step, first = _fit._solver_step, []
+
+    def floor(*args):
+        y, dynamic, loss, ok = step(*args)
+        first.append(loss)
+        return y, dynamic, first[0], ok
+
+    monkeypatch.setattr(_fit, "_solver_step", floor)
+    res = fit.fit(PROBE, QUAD, None, PROBE_TARGET, params=["color"], progress=False,
+                  init={"color": (0.9, 0.1, 0.8)})  # fmt: skip
+    assert res.success and "in a row" in res.status, res.status
+    assert res.steps == 1 + _fit.STALL_STEPS  # the first step, then the stalled ones
 
 
 def test_waves_round_trip_recovers_three_amplitudes():
@@ -360,6 +399,9 @@ def test_round_trip_script_command_line(capsys):
     assert code in (0, 1)
     assert "wire_width: fitted " in out and "relative error" in out
     assert " renders, " in out and " steps, " in out
+    # --colors: the 9-number fit of the test above (its compiled fit is reused).
+    wireframe.main(["--colors", "--max-steps", "2"])
+    assert "colours: largest component error " in capsys.readouterr().out
 
 
 def test_fit_problem_keeps_triangles_static_so_topology_is_computed_once():
