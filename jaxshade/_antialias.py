@@ -14,6 +14,12 @@ front-facing and a back-facing triangle; edges inside one smooth surface are lef
 The pairs that touch a silhouette triangle are few (they follow the outline), so they
 are compacted into chunks of static capacity and only those are blended, chunk after
 chunk until every candidate is done (nothing is ever dropped).
+
+Coverage comes from the rasterizer, on vertices snapped to 1/16 pixel; t from the exact
+edges. Where the two disagree (a pixel centre within the snapping offset of an edge),
+the exit is clamped into the segment, t in [0, 1] (up to `T_SLACK` past the other
+centre), so the blend never drops out: a pixel then jumps by at most that offset's share
+instead of half its colour difference.
 """
 
 from __future__ import annotations
@@ -83,6 +89,7 @@ def _silhouette(nbr: jax.Array, front: jax.Array) -> jax.Array:
 
 
 WALK = 6  # triangles walked from the front one to find the silhouette edge crossed
+T_SLACK = 0.05  # of the pixel spacing: how far past the other centre an exit is snapping
 
 
 def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil, nbr, horiz, size):
@@ -116,17 +123,23 @@ def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil, n
         for i in range(3):
             e_f = c[3 * i] * pf[0] + c[3 * i + 1] * pf[1] + c[3 * i + 2]
             e_o = c[3 * i] * po[0] + c[3 * i + 1] * po[1] + c[3 * i + 2]
-            leaving = (e_o < e_f) & (e_o < 0)  # decreasing: the segment exits here
+            leaving = e_o < e_f  # decreasing: the segment exits through this edge's line
             t = jnp.where(leaving, e_f / jnp.where(leaving, e_f - e_o, 1.0), 2.0)
-            first = leaving & (t >= t_in - 1e-6) & (t < t_out)
+            # The segment is inside `cur` from t_in on (the rasterizer put the front
+            # centre in the first triangle), so an exit before t_in is snapping or
+            # rounding (a centre just outside the exact edge): it is at t_in.
+            t = jnp.maximum(t, t_in)
+            first = leaving & (t < t_out)
             t_out = jnp.where(first, t, t_out)
             out_sil = jnp.where(first, s[i], out_sil)
             out_nbr = jnp.where(first, n[i], out_nbr)
             # Window-space normal (a·2/W, b·2/H): a steep edge has the larger x part.
             is_steep = jnp.abs(c[3 * i]) * h_img >= jnp.abs(c[3 * i + 1]) * w_img
             out_steep = jnp.where(first, is_steep, out_steep)
-        hit = walking & out_sil & (t_out <= 1.0)
-        best = jnp.where(hit, t_out, best)
+        # An exit up to T_SLACK past the other centre is snapping too (the rasterizer left
+        # that centre out of the triangle though the exact edge is just beyond it).
+        hit = walking & out_sil & (t_out <= 1.0 + T_SLACK)
+        best = jnp.where(hit, jnp.minimum(t_out, 1.0), best)
         steep = jnp.where(hit, out_steep, steep)
         walking = walking & ~out_sil & (t_out <= 1.0) & (out_nbr >= 0)
         cur = jnp.where(walking, out_nbr, cur)

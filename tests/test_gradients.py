@@ -179,6 +179,31 @@ def test_2d_translation_matches_supersampled_differences(mesh_name):
     check_edge_gradient(lambda v, s=1: f(v, wts, s), v0, h=4.0 / (n * SUPER))
 
 
+@pytest.mark.parametrize("slant", [0.0, 0.013, 0.21])
+def test_antialiasing_is_continuous_as_an_edge_crosses_pixel_centres(slant):
+    """A long edge (vertices far outside the 9 x 9 image) swept across a column of pixel
+    centres in steps of 1/740 pixel: each pixel changes by about that much a step. The
+    rasterizer decides coverage on vertices snapped to 1/16 pixel, the blend on the exact
+    edge; where they disagree the blend used to drop out (a jump of 0.5 at a pixel, what
+    stalled the 128² waves fit on a plateau). Now a jump is at most the snapping offset."""
+    tri = jnp.array([[0, 1, 2]], jnp.int32)
+
+    @jax.jit
+    def image(d):
+        xy = jnp.stack([jnp.array([-3.0, -3.0]), jnp.stack([d - 3 * slant, -3.0]),
+                        jnp.stack([d + 3 * slant, 3.0])])  # fmt: skip
+        pos = jnp.concatenate([xy * 1.7, jnp.full((3, 2), 1.7) * jnp.array([0.5, 1.0])], 1)
+        r = js.rasterize(pos, tri, (9, 9), culling="none")
+        col = jnp.broadcast_to(jnp.where(r.tri_id >= 0, 1.0, 0.0)[..., None], (9, 9, 3))
+        return js.antialias(col, r, pos, tri, behind=jnp.zeros(3))[..., 0]
+
+    steps = np.stack([np.asarray(image(jnp.float32(d))) for d in np.linspace(-0.03, 0.03, 201)])
+    covered = steps.sum(axis=(1, 2))
+    assert covered[-1] - covered[0] > 9 * 0.2  # the edge did move across the column
+    jumps = np.abs(np.diff(steps, axis=0)).max()
+    assert jumps < 0.05, f"a pixel jumped by {jumps:.3f} in one 1/740-pixel step"
+
+
 def test_vertex_offset_matches_supersampled_differences():
     # At this offset the sphere reaches the right border of the image: the edges between
     # the last column's centres and the border are blended against what is behind the
