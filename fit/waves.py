@@ -37,7 +37,7 @@ def round_trip(
     grid: int = 32,
     progress: bool = False,
     report: str | None = None,
-    pyramid: int | str = "auto",
+    pyramid: int | str = 1,
 ) -> dict[str, Any]:
     """Render the target with `HIDDEN`, fit from `START`; return {"result", "errors"
     ((3,) relative errors of the amplitudes), "seconds"}."""
@@ -48,7 +48,8 @@ def round_trip(
     res, seconds = round_trip_fit(shader, mesh, size, HIDDEN, START, supersample=supersample,
                                   solver=solver, max_steps=max_steps, progress=progress,
                                   pyramid=pyramid, report=report)  # fmt: skip
-    # pyramid: coarse to fine (to ~12 px, `fit.pyramid_levels`); one 48² level stalls.
+    # pyramid=1: one level converges at 48² and 128² (44 and 48 renders, amplitudes within
+    # 5e-6); "auto" needs about twice the renders for the same result.
     err = np.abs(np.asarray(res.params["amplitude"]) / np.asarray(HIDDEN["amplitude"]) - 1.0)
     return {"result": res, "errors": err, "seconds": seconds}
 
