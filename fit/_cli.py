@@ -124,6 +124,11 @@ def cli_main(
     return 0 if res.success else 1
 
 
+def _dest(flag: str) -> str:
+    """argparse's attribute name for an option: "--max-steps" -> "max_steps"."""
+    return flag.lstrip("-").replace("-", "_")
+
+
 def round_trip_main(
     argv,
     prog: str,
@@ -157,9 +162,8 @@ def round_trip_main(
     for switch, switch_help in switches:
         p.add_argument(switch, action="store_true", help=switch_help)
     args = p.parse_args(argv)
-    dest = lambda f: f.lstrip("-").replace("-", "_")
-    mesh_value = getattr(args, dest(flag))
-    on = {dest(f): getattr(args, dest(f)) for f, _ in switches}
+    mesh_value = getattr(args, _dest(flag))
+    on = {_dest(f): getattr(args, _dest(f)) for f, _ in switches}
     out = round_trip(args.size, args.supersample, args.solver, args.max_steps, mesh_value,
                      progress=True, report=args.report, **on)  # fmt: skip
     res = out["result"]

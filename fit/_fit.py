@@ -15,7 +15,8 @@ structure reuse them) to drive the progress bar, keep the loss history and count
   It solves for u = s z, each variable scaled by its curvature at the start
   (`_lm_scale`, Marquardt's scaling), so its first damping is a tenth of the curvature
   instead of 1 whatever the problem's scale. It also ends, as converged, after
-  `STALL_STEPS` steps in a row that gain no more than `rtol` (relative).
+  `STALL_STEPS` trials in a row that are rejected or gain no more than `rtol` (relative),
+  once a step has lowered the loss.
 - "bfgs": `optimistix.BFGS` on the loss, as `optimistix.minimise` runs it.
 - "nelder-mead": `optimistix.NelderMead` on the loss, the derivative-free baseline.
 
@@ -695,9 +696,10 @@ class _Session:
         """One continuous solve at pyramid level `size`. A `coarse` level (not the last)
         only starts the next one: it also ends after an accepted step that lowers its
         loss by less than `COARSE_RTOL` (relative). Levenberg-Marquardt also ends, as
-        converged, after `STALL_STEPS` steps in a row that lower the loss by no more than
-        `rtol` (relative): at the loss's float32 floor its trust region otherwise shrinks
-        through many rejected trials, a Jacobian each, before optimistix's test passes."""
+        converged, after `STALL_STEPS` trials in a row that are rejected or lower the loss
+        by no more than `rtol` (relative), counted from its first step that lowered the
+        loss: at the loss's float32 floor its trust region otherwise shrinks through many
+        rejected trials, a Jacobian each, before optimistix's test passes."""
         problem, data, k = self.problem(), self.data(size, tf), self.packing.size
         solver = _make_solver(self.solver, self.rtol, self.atol)
         scale = np.ones(k, np.float32)
@@ -716,7 +718,7 @@ class _Session:
         done, result = _solver_terminate(solver, fn, y, data, dynamic, static)
         last_good, shrinks = np.asarray(_vector(y)) / scale, _shrinks(dynamic)
         self.bar.set_description(f"fit ({label})")
-        prev, stalled = math.inf, 0
+        prev, stalled, improved = math.inf, 0, False
         for i in range(self.max_steps):
             if bool(done) or result != optx.RESULTS.successful:
                 break
@@ -741,14 +743,19 @@ class _Session:
             gain_small = loss < prev < math.inf and prev - loss <= COARSE_RTOL * prev
             if coarse and gain_small and going:
                 return _Solved(last_good, True, f"coarse level done ({label})")
-            stalled = stalled + 1 if prev < math.inf and loss >= prev * (1 - self.rtol) else 0
-            if self.solver == "levenberg-marquardt" and stalled >= STALL_STEPS and going:
-                status = (
-                    f"converged ({label}; {self.solver}: {STALL_STEPS} steps in a row lowered "
-                    f"the loss by no more than rtol={self.rtol:g})"
-                )
-                return _Solved(last_good, True, status)
-            prev = min(prev, loss)
+            if self.solver == "levenberg-marquardt" and not bool(done) and going:
+                # Counted only after a step that did lower the loss, so trials rejected
+                # right after the start (a first trust region too large) never end it.
+                flat = prev < math.inf and loss >= prev * (1 - self.rtol)
+                stalled = stalled + 1 if flat and improved else 0
+                improved = improved or (loss < prev < math.inf)
+                if stalled >= STALL_STEPS:
+                    status = (
+                        f"converged ({label}; {self.solver}: {STALL_STEPS} trials in a row "
+                        f"were rejected or lowered the loss by no more than rtol={self.rtol:g})"
+                    )
+                    return _Solved(last_good, True, status)
+            prev = min(prev, loss)  # the solvers' losses only fall; min keeps that explicit
         ok = bool(done) and bool(result == optx.RESULTS.successful)
         if ok:
             status = f"converged ({label}; {self.solver}, rtol={self.rtol:g}, atol={self.atol:g})"
@@ -786,7 +793,10 @@ def _finite(x: np.ndarray) -> np.ndarray:
 
 def _integer_phase(sess: _Session, z, tf, ints, bnds, sizes):
     """Relaxed solve, scans, final solve (see `fit`). Returns (z, tf, solved)."""
-    relaxed = sess.solve(z, tf, sizes[:-1] or sizes, "relaxed integers, ", rough=True)
+    if len(sizes) > 1:  # the coarse levels only, each ending early
+        relaxed = sess.solve(z, tf, sizes[:-1], "relaxed integers, ", rough=True)
+    else:
+        relaxed = sess.solve(z, tf, sizes, "relaxed integers, ")
     if relaxed.nonfinite:
         return relaxed.z, tf, relaxed
     z = relaxed.z
@@ -815,8 +825,9 @@ def _freeze_integers(sess: _Session, z, tf, ints, bnds) -> Transform:
 COARSE_RTOL = 1e-2
 """A coarse pyramid level ends once an accepted step gains less than this (relative)."""
 
-STALL_STEPS = 3
-"""Levenberg-Marquardt ends after this many steps in a row without a gain above rtol."""
+STALL_STEPS = 4
+"""Levenberg-Marquardt ends after this many steps in a row without a gain above rtol
+(rejected trials included), once a step has lowered the loss."""
 
 _LM_TAU = 0.1
 """Levenberg-Marquardt's first damping, relative to each variable's curvature."""
@@ -920,11 +931,11 @@ def fit(
     Integer parameters (`ParamInfo.integer`, e.g. cel shading's `levels`), with
     integer_search="auto", in three phases: (1) a relaxed solve, where each integer is a
     continuous value in its bounds, solved with the others (a shader's integer is a
-    float uniform, and the step-like ops it feeds have surrogate derivatives), on the
-    coarse pyramid levels only, or at full size without a pyramid, every level ending
-    as a coarse level does (a relaxed solution only has to bring the integers' scan
-    near; a fractional band count is not an image the target can match, so solving it
-    to the end at full size used to cost most of the cel fit for a 0.6% gain); (2) a
+    float uniform, and the step-like ops it feeds have surrogate derivatives): with a
+    pyramid on its coarse levels only, every one ending as a coarse level does (a
+    relaxed solution only has to bring the integers' scan near; a fractional band count
+    is not an image the target can match, so solving it to the end at full size cost
+    most of the 128² cel fit for a 0.6% gain); without one, at full size; (2) a
     scan at full size: each integer in turn is set to every candidate in its bounds
     and the loss at the relaxed solution is scored (coarse to fine beyond 64
     candidates); the best is kept; (3) the continuous solve at full size with the

@@ -6,7 +6,8 @@ The "window" method's `wire width` (1.0 by default, in pixels) is rendered at 1.
 `meshes.icosphere(2)` (the CLI's `--mesh icosphere`) and fitted from 0.9 (40% below).
 The intensity exp2(-2 (d / width)^2) is even in the width, so no bound is needed.
 With `colors=True` (`--colors`) the wire and surface colours are fitted too (9 numbers:
-`HIDDEN_COLORS` from `START_COLORS`, each RGB component about 40% off).
+the width and two RGBA colours, `HIDDEN_COLORS` from `START_COLORS`, each RGB component
+about 40% off; the alphas are fitted as well and start at their true value, 1).
 """
 
 from __future__ import annotations
@@ -45,8 +46,8 @@ def round_trip(
 ) -> dict[str, Any]:
     """Render the target with `HIDDEN` (and `HIDDEN_COLORS` when `colors`), fit from
     `START` (and `START_COLORS`); return {"result", "error" (relative, of the line
-    width), "color_error" (the largest absolute error of a colour component; 0.0 when
-    the colours are not fitted), "seconds"}."""
+    width), "color_error" (the largest absolute error of a colour component, alpha
+    included; 0.0 when the colours are not fitted), "seconds"}."""
     from jaxshade import effects
 
     shader = effects.get("wireframe")

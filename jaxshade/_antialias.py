@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._raster import Rast, pixel_ndc
+from ._raster import SUBPIXEL, Rast, pixel_ndc
 
 
 def edge_table(pos: jax.Array, tri: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -89,7 +89,10 @@ def _silhouette(nbr: jax.Array, front: jax.Array) -> jax.Array:
 
 
 WALK = 6  # triangles walked from the front one to find the silhouette edge crossed
-T_SLACK = 0.05  # of the pixel spacing: how far past the other centre an exit is snapping
+# How far past the other centre (in pixel spacings) an exit is snapping: a vertex moves
+# up to 1/32 pixel per axis, an edge blended by pairs along x (steeper than 45 degrees)
+# up to 1/16 along x; the same for y.
+T_SLACK = 1.1 / SUBPIXEL
 
 
 def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil, nbr, horiz, size):
@@ -111,6 +114,7 @@ def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil, n
     w_img, h_img = size
     a_front = dep_a < dep_b
     front_id = jnp.where(a_front, id_a, id_b)
+    id_o = jnp.where(a_front, id_b, id_a)
     ok = (id_a != id_b) & (front_id >= 0)
     pf = jnp.where(a_front, p_a, p_b)
     po = jnp.where(a_front, p_b, p_a)
@@ -125,20 +129,21 @@ def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil, n
             e_o = c[3 * i] * po[0] + c[3 * i + 1] * po[1] + c[3 * i + 2]
             leaving = e_o < e_f  # decreasing: the segment exits through this edge's line
             t = jnp.where(leaving, e_f / jnp.where(leaving, e_f - e_o, 1.0), 2.0)
-            # The segment is inside `cur` from t_in on (the rasterizer put the front
-            # centre in the first triangle), so an exit before t_in is snapping or
-            # rounding (a centre just outside the exact edge): it is at t_in.
-            t = jnp.maximum(t, t_in)
-            first = leaving & (t < t_out)
+            first = leaving & (t < t_out)  # the first exit, by the unclamped t
             t_out = jnp.where(first, t, t_out)
             out_sil = jnp.where(first, s[i], out_sil)
             out_nbr = jnp.where(first, n[i], out_nbr)
             # Window-space normal (a·2/W, b·2/H): a steep edge has the larger x part.
             is_steep = jnp.abs(c[3 * i]) * h_img >= jnp.abs(c[3 * i + 1]) * w_img
             out_steep = jnp.where(first, is_steep, out_steep)
-        # An exit up to T_SLACK past the other centre is snapping too (the rasterizer left
-        # that centre out of the triangle though the exact edge is just beyond it).
-        hit = walking & out_sil & (t_out <= 1.0 + T_SLACK)
+        # The segment is inside `cur` from t_in on (the rasterizer put the front centre in
+        # the first triangle), so an exit before t_in is snapping or rounding (the centre
+        # just outside the exact edge): it is at t_in.
+        t_out = jnp.maximum(t_out, t_in)
+        # So is an exit up to T_SLACK past the other centre, when the rasterizer put that
+        # centre in another triangle than `cur` (the exact edge is just beyond it).
+        slack = jnp.where(cur != id_o, T_SLACK, 0.0)
+        hit = walking & out_sil & (t_out <= 1.0 + slack)
         best = jnp.where(hit, jnp.minimum(t_out, 1.0), best)
         steep = jnp.where(hit, out_steep, steep)
         walking = walking & ~out_sil & (t_out <= 1.0) & (out_nbr >= 0)

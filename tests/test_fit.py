@@ -92,7 +92,6 @@ def test_wireframe_round_trip_recovers_line_width_and_colours():
     assert out["error"] < 0.03, res.params
     for name, hidden in wireframe.HIDDEN_COLORS.items():
         np.testing.assert_allclose(res.params[name], hidden, atol=0.01)
-    assert out["color_error"] < 0.01
 
 
 def test_lm_scale_is_the_square_root_of_tau_times_the_curvature():
@@ -121,27 +120,36 @@ def test_a_coarse_level_ends_when_its_steps_stop_gaining(monkeypatch):
         monkeypatch.setattr(_fit, "COARSE_RTOL", rtol)
         res = fit.fit(PROBE, QUAD, None, None, **kw)
         assert res.success and res.loss < 1e-9, res.status
-    # rtol 0: the coarse level runs to optimistix's tolerances; rtol 1: it ends at its
+    # rtol 0: the coarse level runs until optimistix's tolerances (or the stall rule of
+    # Levenberg-Marquardt) end it; rtol 1: it ends at its
     # first accepted step that lowers the loss (after optimistix's first step, which
     # evaluates the start).
     assert coarse_steps[1] == 2 < coarse_steps[0], coarse_steps
 
 
-def test_levenberg_marquardt_ends_after_steps_without_gain(monkeypatch):
-    """At a loss floor (here simulated: every step reports the first step's loss) the
-    solve ends as converged after `STALL_STEPS` steps in a row without a gain."""
-    step, first = _fit._solver_step, []
+@pytest.mark.parametrize("real_steps", [2, 0])
+def test_levenberg_marquardt_ends_after_steps_without_gain(monkeypatch, real_steps):
+    """At a loss floor (simulated: after `real_steps` true steps every step reports the
+    last true loss) the solve ends as converged after `STALL_STEPS` flat steps, but only
+    once a step has lowered the loss: flat from the start (trials rejected after the
+    first step) it goes on to optimistix's own test."""
+    step, seen = _fit._solver_step, []
 
     def floor(*args):
         y, dynamic, loss, ok = step(*args)
-        first.append(loss)
-        return y, dynamic, first[0], ok
+        seen.append(loss)
+        return y, dynamic, seen[min(len(seen), max(real_steps, 1)) - 1], ok
 
     monkeypatch.setattr(_fit, "_solver_step", floor)
+    # Tolerances optimistix's own test cannot meet in float32, so it does not end first.
     res = fit.fit(PROBE, QUAD, None, PROBE_TARGET, params=["color"], progress=False,
-                  init={"color": (0.9, 0.1, 0.8)})  # fmt: skip
-    assert res.success and "in a row" in res.status, res.status
-    assert res.steps == 1 + _fit.STALL_STEPS  # the first step, then the stalled ones
+                  init={"color": (0.9, 0.1, 0.8)}, rtol=1e-9, atol=1e-12, max_steps=12)  # fmt: skip
+    assert res.success == bool(real_steps), res.status
+    if real_steps:
+        assert "in a row" in res.status, res.status
+        assert res.steps == real_steps + _fit.STALL_STEPS
+    else:  # never stalled: it ran to max_steps
+        assert "in a row" not in res.status and res.steps == 12, res.status
 
 
 def test_waves_round_trip_recovers_three_amplitudes():

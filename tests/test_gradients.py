@@ -179,7 +179,7 @@ def test_2d_translation_matches_supersampled_differences(mesh_name):
     check_edge_gradient(lambda v, s=1: f(v, wts, s), v0, h=4.0 / (n * SUPER))
 
 
-@pytest.mark.parametrize("slant", [0.0, 0.013, 0.21])
+@pytest.mark.parametrize("slant", [0.0, 0.013, 0.21, 0.9])
 def test_antialiasing_is_continuous_as_an_edge_crosses_pixel_centres(slant):
     """A long edge (vertices far outside the 9 x 9 image) swept across a column of pixel
     centres in steps of 1/740 pixel: each pixel changes by about that much a step. The
@@ -190,7 +190,7 @@ def test_antialiasing_is_continuous_as_an_edge_crosses_pixel_centres(slant):
 
     @jax.jit
     def image(d):
-        xy = jnp.stack([jnp.array([-3.0, -3.0]), jnp.stack([d - 3 * slant, -3.0]),
+        xy = jnp.stack([jnp.array([-30.0, -3.0]), jnp.stack([d - 3 * slant, -3.0]),
                         jnp.stack([d + 3 * slant, 3.0])])  # fmt: skip
         pos = jnp.concatenate([xy * 1.7, jnp.full((3, 2), 1.7) * jnp.array([0.5, 1.0])], 1)
         r = js.rasterize(pos, tri, (9, 9), culling="none")
@@ -202,6 +202,35 @@ def test_antialiasing_is_continuous_as_an_edge_crosses_pixel_centres(slant):
     assert covered[-1] - covered[0] > 9 * 0.2  # the edge did move across the column
     jumps = np.abs(np.diff(steps, axis=0)).max()
     assert jumps < 0.05, f"a pixel jumped by {jumps:.3f} in one 1/740-pixel step"
+
+
+def test_antialiasing_leaves_a_pair_on_one_surface_alone_near_its_outline():
+    """Pixels a (column 3) and b (column 4) of one tilted surface (a nearer), in different
+    triangles of different colours, with the surface's right outline swept from b's centre
+    to 0.2 pixel beyond it. b changes only through its pair with the background on its
+    right (linearly in the outline's position): the walk from a ends in b's own triangle,
+    and the snapping slack past b's centre must not make the outline count for (a, b)."""
+    xs, n = np.array([-3.0, -1.0 / 9.0, 0.0]), 9  # the last x is set to the outline
+    tri = jnp.array([[0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4]], jnp.int32)
+
+    @jax.jit
+    def image(outline):
+        x = jnp.asarray(xs).at[2].set(outline)
+        xy = jnp.stack([jnp.stack([x, jnp.full(3, -3.0)], 1),
+                        jnp.stack([x, jnp.full(3, 3.0)], 1)]).reshape(6, 2)  # fmt: skip
+        z = 0.5 + 0.01 * xy[:, :1]  # nearer on the left: a is the front pixel of (a, b)
+        pos = jnp.concatenate([xy, z, jnp.ones((6, 1))], 1)
+        r = js.rasterize(pos, tri, (n, n), culling="none")
+        col = jnp.where(r.tri_id >= 2, 0.5, jnp.where(r.tri_id >= 0, 1.0, 0.0))
+        col = jnp.broadcast_to(col[..., None], (n, n, 3))
+        return js.antialias(col, r, pos, tri, behind=jnp.zeros(3))[..., 0]
+
+    # Pixels beyond b's centre (x = 0), from where the rasterizer covers b (nearer than
+    # 1/32 pixel the snapped outline leaves b out, and the pair model can only spill a's
+    # colour into it).
+    offsets = np.linspace(0.04, 0.2, 81)
+    b = np.array([np.asarray(image(jnp.float32(d * 2 / n)))[4, 4] for d in offsets])
+    np.testing.assert_allclose(b, 0.25 + 0.5 * offsets, atol=0.02)
 
 
 def test_vertex_offset_matches_supersampled_differences():
