@@ -1,10 +1,10 @@
 """Gradient-based fits against Nelder-Mead (a derivative-free baseline) at 128².
 
-    python benchmarks/fit_side_by_side.py [--size 128] [--effects wireframe,waves,cel]
+    python benchmarks/fit_side_by_side.py [--size 128] [--effects wireframe,waves,...]
 
-The round trips of `jaxshade.fit` (fit/wireframe.py, with and without its colours,
-fit/waves.py, fit/cel.py: a target
-rendered with values away from the defaults, a start about 40% off) solved with
+The round trips of `jaxshade.fit` (`ROUND_TRIPS`: fit/wireframe.py with and without its
+colours, fit/waves.py, fit/cel.py; a target rendered with values away from the
+defaults, a start about 40% off) solved with
 Levenberg-Marquardt (the default) and with optimistix's Nelder-Mead, which is what a user
 of a renderer without gradients would do. For each: the final loss, the renders and wall
 seconds to reach the loss that both reach at full size (the larger of the two final
