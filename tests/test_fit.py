@@ -121,9 +121,8 @@ def test_a_coarse_level_ends_when_its_steps_stop_gaining(monkeypatch):
         res = fit.fit(PROBE, QUAD, None, None, **kw)
         assert res.success and res.loss < 1e-9, res.status
     # rtol 0: the coarse level runs until optimistix's tolerances (or the stall rule of
-    # Levenberg-Marquardt) end it; rtol 1: it ends at its
-    # first accepted step that lowers the loss (after optimistix's first step, which
-    # evaluates the start).
+    # Levenberg-Marquardt) end it; rtol 1: it ends at its first accepted step that lowers
+    # the loss (after optimistix's first step, which evaluates the start).
     assert coarse_steps[1] == 2 < coarse_steps[0], coarse_steps
 
 
