@@ -7,7 +7,9 @@
     res.params, res.loss, res.steps, res.success
 
 See `fit.fit` for the arguments, `fit._fit` for the solvers and how renders are counted,
-`fit._params` for how bounds become unconstrained variables.
+`fit._params` for how bounds become unconstrained variables. `fit.LevenbergMarquardt`
+(fit/_lm.py) is the default solver, an optimistix least-squares solver that also runs
+under `optimistix.least_squares`.
 """
 
 from ._cli import cli_main as cli_main
@@ -19,6 +21,7 @@ from ._fit import (
     pyramid_levels as pyramid_levels,
     render_target as render_target,
 )
+from ._lm import LevenbergMarquardt as LevenbergMarquardt
 from ._params import DEFAULT_INTEGER_BOUNDS as DEFAULT_INTEGER_BOUNDS
 from ._report import report_image as report_image
 
@@ -27,6 +30,7 @@ __all__ = [
     "DEFAULT_INTEGER_BOUNDS",
     "SOLVERS",
     "FitResult",
+    "LevenbergMarquardt",
     "cli_main",
     "downsample",
     "fit",

@@ -10,24 +10,27 @@ Solvers (`SOLVERS`), stepped by hand (`solver.init`, `solver.step`, `solver.term
 each compiled once with `equinox.filter_jit`, at module level so later fits of the same
 structure reuse them) to drive the progress bar, keep the loss history and count renders:
 
-- "levenberg-marquardt" (default): `optimistix.LevenbergMarquardt` on r, as
-  `optimistix.least_squares` runs it; its Jacobian is forward mode (`jax.linearize`).
-  It solves for u = s z, each variable scaled by its curvature at the start
-  (`_lm_scale`, Marquardt's scaling), so its first damping is a tenth of the curvature
-  instead of 1 whatever the problem's scale. It also ends, as converged, after
-  `STALL_STEPS` trials in a row that are rejected or gain no more than `rtol` (relative),
-  once a step has lowered the loss.
+- "levenberg-marquardt" (default): `fit._lm.LevenbergMarquardt` on r, an optimistix
+  least-squares solver (it runs under `optimistix.least_squares` too) written for
+  residuals that cost a render: Marquardt's scaling (the damping relative to each
+  variable's curvature, from `_LM_TAU`), one forward-mode Jacobian per accepted point
+  (a rejected trial costs one render), and the start check's Jacobian handed in as its
+  first point (`seed`), so the start is not evaluated twice. It also ends, as converged,
+  after `STALL_STEPS` trials in a row that are rejected or gain no more than `rtol`
+  (relative), once a step has lowered the loss.
 - "bfgs": `optimistix.BFGS` on the loss, as `optimistix.minimise` runs it.
 - "nelder-mead": `optimistix.NelderMead` on the loss, the derivative-free baseline.
 
 Counting renders (`FitResult.renders`): a render is one forward image evaluation (of
 every view, whatever `supersample`). A forward-mode derivative over k scalars adds k (a
 Jacobian counts as its forward plus k tangents), a reverse-mode gradient adds 1. So a
-Levenberg-Marquardt step costs 1 + k, a BFGS step 2, a Nelder-Mead step 2 (the
+Levenberg-Marquardt step costs 1 (its trial) plus k when it computes the Jacobian of
+the point accepted at the step before; a BFGS step 2; a Nelder-Mead step 2 (the
 reflection, then the expansion or contraction it leads to) plus k + 1 when it shrinks
-the simplex (its first step evaluates the k + 1 starting vertices). The start and end
-checks (a Jacobian each: 1 + k) and the integer scans (1 per candidate, padding to a
-multiple of 16 included) count too;
+the simplex (its first step evaluates the k + 1 starting vertices). The start check (a
+Jacobian: 1 + k, at the first pyramid level; at full size too when a column is zero
+there), the end check (1 + k, when the last solve does not know its loss at full size)
+and the integer scans (1 per candidate, padding to a multiple of 16 included) count too;
 linear solves that reuse a Jacobian do not. k counts every component of z, frozen ones
 included (their tangents are computed, and are zero).
 """
@@ -50,6 +53,7 @@ import optimistix as optx
 import jaxshade as js
 from jaxshade._compile import Program
 
+from ._lm import LevenbergMarquardt, _State as _LMState
 from ._params import Packing, Transform, check_names, pack, resolve_bounds
 
 
@@ -238,14 +242,10 @@ class _Problem(eqx.Module):
 
 
 class _ResidualFn(eqx.Module):
-    """Residuals of the scaled variables u = z * scale (Marquardt's scaling: see
-    `_lm_scale`); `scale` (k,) float32 is traced, so a new scale never recompiles."""
-
     problem: _Problem
-    scale: jax.Array
 
-    def __call__(self, u, data):
-        return self.problem.residuals(u / self.scale, data), None
+    def __call__(self, z, data):
+        return self.problem.residuals(z, data), None
 
 
 class _LossFn(eqx.Module):
@@ -268,10 +268,10 @@ def _vector(y) -> jax.Array:
 
 @eqx.filter_jit
 def _jacobian(problem: _Problem, z, data):
-    """(loss (), Jacobian of the residuals (n, k)) by forward mode: 1 + k renders."""
+    """(residuals (n,), their Jacobian (n, k)) by forward mode: 1 + k renders."""
     f = lambda zz: (problem.residuals(zz, data),) * 2
     jac, r = jax.jacfwd(f, has_aux=True)(z)
-    return jnp.sum(r * r), jac
+    return r, jac
 
 
 @eqx.filter_jit
@@ -311,6 +311,8 @@ def _solver_terminate(solver, fn, y, data, dynamic, static):
 
 def _state_loss(state) -> jax.Array:
     """The loss at the solver's current (accepted) iterate, read from its state."""
+    if isinstance(state, _LMState):
+        return jnp.sum(state.residual**2)
     f_info = getattr(state, "f_info", None)
     if f_info is not None and hasattr(f_info, "residual"):
         return jnp.sum(f_info.residual**2)
@@ -323,7 +325,10 @@ def _state_loss(state) -> jax.Array:
 
 
 def _trial_finite(state) -> jax.Array:
-    """False when the point the solver evaluates next is not finite."""
+    """False when the point the solver evaluates next (Levenberg-Marquardt: the trial it
+    has just evaluated, or its loss there) is not finite."""
+    if isinstance(state, _LMState):
+        return jnp.all(jnp.isfinite(_vector(state.y_eval))) & jnp.isfinite(state.trial_loss)
     trial = getattr(state, "y_eval", None)
     if trial is None:
         trial = getattr(state, "simplex", None)
@@ -335,15 +340,15 @@ def _trial_finite(state) -> jax.Array:
 
 def _make_solver(name: str, rtol: float, atol: float):
     if name == "levenberg-marquardt":
-        return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+        return LevenbergMarquardt(rtol=rtol, atol=atol, tau=_LM_TAU, shrink=_LM_SHRINK)
     if name == "bfgs":
         return optx.BFGS(rtol=rtol, atol=atol)
     return optx.NelderMead(rtol=rtol, atol=atol)
 
 
-def _step_renders(solver_name: str, k: int, first: bool, new_shrinks: int) -> int:
-    if solver_name == "levenberg-marquardt":
-        return 1 + k
+def _step_renders(solver_name: str, k: int, first: bool, new_shrinks: int, dynamic) -> int:
+    if solver_name == "levenberg-marquardt":  # its trial, and the tangents it computed
+        return 1 + int(dynamic.tangents)
     if solver_name == "bfgs":
         return 2
     if first:  # the first Nelder-Mead step evaluates the k + 1 starting vertices
@@ -597,6 +602,22 @@ class _Solved:
     ok: bool  # optimistix success and finite
     status: str
     nonfinite: bool = False
+    loss: float | None = None  # the loss at z at full size, when the solve knows it
+
+
+@dataclass
+class _Start:
+    """The residuals (n,) and Jacobian (n, k) at z, at pyramid level `size`; `loss` is
+    the sum of the squared residuals."""
+
+    z: np.ndarray
+    size: tuple[int, int]
+    loss: float
+    residual: np.ndarray
+    jac: np.ndarray
+
+    def matches(self, z, size) -> bool:
+        return tuple(size) == tuple(self.size) and np.array_equal(np.asarray(z), self.z)
 
 
 class _Session:
@@ -630,7 +651,6 @@ class _Session:
         self.renders = 0
         # Per pyramid level: its views and its (H, H), (W, W) box filters.
         self._levels: dict[tuple[int, int], tuple[tuple[_View, ...], jax.Array, jax.Array]] = {}
-        self.scale = np.ones(packing.size, np.float32)  # set from the start Jacobian
 
     def log(self, loss: float, size: tuple[int, int] | None = None) -> None:
         self.history.append(loss)
@@ -659,10 +679,13 @@ class _Session:
             b["transform"],
         )
 
-    def jacobian(self, z, tf) -> tuple[float, np.ndarray]:
-        loss, jac = _jacobian(self.problem(), jnp.asarray(z), self.data(self.full, tf))
+    def jacobian(self, z, tf, size=None) -> _Start:
+        """The residuals and Jacobian at z at pyramid level `size` (full size: None)."""
+        size = self.full if size is None else tuple(size)
+        r, jac = _jacobian(self.problem(), jnp.asarray(z), self.data(size, tf))
         self.renders += 1 + self.packing.size
-        return float(loss), np.asarray(jac)
+        r, jac = np.asarray(r), np.asarray(jac)
+        return _Start(np.asarray(z), size, float(np.sum(np.square(r, dtype=np.float64))), r, jac)
 
     def scan(self, z, tf, name: str, values: np.ndarray) -> np.ndarray:
         """Loss at full size for each value of the integer `name`, z otherwise as is:
@@ -679,62 +702,82 @@ class _Session:
             self.renders += _SCAN_CHUNK
         return np.concatenate(out)
 
-    def solve(self, z, tf, sizes, label: str, rough: bool = False) -> _Solved:
+    def solve(
+        self, z, tf, sizes, label: str, rough: bool = False, start: _Start | None = None
+    ) -> _Solved:
         """The continuous solve through the pyramid `sizes`, each level from the last.
-        `rough`: the last level too ends early, as a coarse level does."""
+        `rough`: the last level too ends early, as a coarse level does. `start`: the
+        residuals and Jacobian already evaluated at z (at `sizes[0]`), for the first level."""
         solved = _Solved(np.asarray(z), True, "")
         for j, size in enumerate(sizes):
             level = f"pyramid level {j + 1}/{len(sizes)}, " if len(sizes) > 1 else ""
             tag = f"{label}{level}{size[0]}x{size[1]}"
             coarse = rough or j < len(sizes) - 1
-            solved = self._solve_level(solved.z, tf, size, tag, coarse=coarse)
+            seed = start if j == 0 else None
+            solved = self._solve_level(solved.z, tf, size, tag, coarse=coarse, start=seed)
             if solved.nonfinite:
                 break
         return solved
 
-    def _solve_level(self, z0, tf, size, label: str, coarse: bool = False) -> _Solved:
+    def _solve_level(
+        self, z0, tf, size, label: str, coarse: bool = False, start: _Start | None = None
+    ) -> _Solved:
         """One continuous solve at pyramid level `size`. A `coarse` level (not the last)
         only starts the next one: it also ends after an accepted step that lowers its
         loss by less than `COARSE_RTOL` (relative). Levenberg-Marquardt also ends, as
         converged, after `STALL_STEPS` trials in a row that are rejected or lower the loss
         by no more than `rtol` (relative), counted from its first step that lowered the
-        loss: at the loss's float32 floor its trust region otherwise shrinks through many
-        rejected trials, a Jacobian each, before optimistix's test passes."""
+        loss: at the loss's float32 floor its damping otherwise grows through many
+        rejected trials before the tolerance test passes. `start` (Levenberg-Marquardt):
+        the residuals and Jacobian at z0 at this level, so its first step is a step."""
         problem, data, k = self.problem(), self.data(size, tf), self.packing.size
         solver = _make_solver(self.solver, self.rtol, self.atol)
-        scale = np.ones(k, np.float32)
-        if self.solver == "levenberg-marquardt":
-            scale = self.scale
-            fn = _ResidualFn(problem, jnp.asarray(scale))
+        lm = isinstance(solver, LevenbergMarquardt)
+        if lm:
+            fn = _ResidualFn(problem)
             n = sum(int(np.prod(v.target.shape)) for v in data.views)
             f_struct = jax.ShapeDtypeStruct((n,), jnp.float32)
         else:
             fn = _LossFn(problem)
             f_struct = jax.ShapeDtypeStruct((), jnp.float32)
-        y = jnp.asarray(np.asarray(z0, np.float32) * scale)
+        y = jnp.asarray(np.asarray(z0, np.float32))
         if self.solver == "nelder-mead":
             y = tuple(y)
-        dynamic, static = eqx.partition(_solver_init(solver, fn, y, data, f_struct), eqx.is_array)
+        state = _solver_init(solver, fn, y, data, f_struct)
+        prev, loss = math.inf, None  # loss: at the accepted point, once known
+        if lm and start is not None and start.matches(z0, size):
+            state, prev = solver.seed(state, start.residual, start.jac), start.loss
+            loss = prev
+        dynamic, static = eqx.partition(state, eqx.is_array)
         done, result = _solver_terminate(solver, fn, y, data, dynamic, static)
-        last_good, shrinks = np.asarray(_vector(y)) / scale, _shrinks(dynamic)
+        last_good, shrinks = np.asarray(_vector(y)), _shrinks(dynamic)
         self.bar.set_description(f"fit ({label})")
-        prev, stalled, improved = math.inf, 0, False
+        full = tuple(size) == tuple(self.full)
+
+        def solved(ok: bool, status: str, nonfinite: bool = False) -> _Solved:
+            known = loss if lm and full else None  # the end check is skipped when known
+            return _Solved(last_good, ok, status, nonfinite=nonfinite, loss=known)
+
+        stalled, improved = 0, False
         for i in range(self.max_steps):
             if bool(done) or result != optx.RESULTS.successful:
                 break
-            y, dynamic, loss, trial_ok = _solver_step(solver, fn, y, data, dynamic, static)
+            y, dynamic, step_loss, trial_ok = _solver_step(solver, fn, y, data, dynamic, static)
             self.steps += 1
-            self.renders += _step_renders(self.solver, k, i == 0, _shrinks(dynamic) - shrinks)
-            shrinks, loss = _shrinks(dynamic), float(loss)
-            if not math.isfinite(loss) or not bool(trial_ok):
+            self.renders += _step_renders(
+                self.solver, k, i == 0, _shrinks(dynamic) - shrinks, dynamic
+            )
+            shrinks, step_loss = _shrinks(dynamic), float(step_loss)
+            if not math.isfinite(step_loss) or not bool(trial_ok):
                 what = (
-                    f"the loss became {loss}"
-                    if not math.isfinite(loss)
-                    else "the solver's next point is not finite (a NaN or infinite derivative?)"
+                    f"the loss became {step_loss}"
+                    if not math.isfinite(step_loss)
+                    else "a trial point or its loss is not finite (a NaN or infinite "
+                    "derivative, or a NaN render?)"
                 )
                 status = f"stopped at step {self.steps} ({label}): non-finite value: {what}"
-                return _Solved(last_good, False, status, nonfinite=True)
-            last_good = np.asarray(_vector(y)) / scale
+                return solved(False, status, nonfinite=True)
+            last_good, loss = np.asarray(_vector(y)), step_loss
             self.log(loss, size)
             self.bar.update(1)
             self.bar.set_postfix(loss=f"{loss:.3e}")
@@ -742,10 +785,10 @@ class _Session:
             going = bool(result == optx.RESULTS.successful)
             gain_small = loss < prev < math.inf and prev - loss <= COARSE_RTOL * prev
             if coarse and gain_small and going:
-                return _Solved(last_good, True, f"coarse level done ({label})")
-            if self.solver == "levenberg-marquardt" and not bool(done) and going:
+                return solved(True, f"coarse level done ({label})")
+            if lm and not bool(done) and going:
                 # Counted only after a step that did lower the loss, so trials rejected
-                # right after the start (a first trust region too large) never end it.
+                # right after the start (a first damping too small) never end it.
                 flat = prev < math.inf and loss >= prev * (1 - self.rtol)
                 stalled = stalled + 1 if flat and improved else 0
                 improved = improved or (loss < prev < math.inf)
@@ -754,21 +797,20 @@ class _Session:
                         f"converged ({label}; {self.solver}: {STALL_STEPS} trials in a row "
                         f"were rejected or lowered the loss by no more than rtol={self.rtol:g})"
                     )
-                    return _Solved(last_good, True, status)
+                    return solved(True, status)
             prev = min(prev, loss)  # the solvers' losses only fall; min keeps that explicit
         ok = bool(done) and bool(result == optx.RESULTS.successful)
         if ok:
             status = f"converged ({label}; {self.solver}, rtol={self.rtol:g}, atol={self.atol:g})"
         elif result != optx.RESULTS.successful:
             status = f"stopped ({label}): optimistix: {optx.RESULTS[result]}"
-            nonfinite = result == optx.RESULTS.nonfinite
-            return _Solved(last_good, False, status, nonfinite=bool(nonfinite))
+            return solved(False, status, nonfinite=bool(result == optx.RESULTS.nonfinite))
         else:
             status = (
                 f"stopped after max_steps={self.max_steps} steps ({label}) before "
                 f"reaching rtol={self.rtol:g}, atol={self.atol:g}"
             )
-        return _Solved(last_good, ok, status)
+        return solved(ok, status)
 
 
 def _candidates(lo: float, hi: float) -> np.ndarray:
@@ -784,19 +826,23 @@ def _search_integer(sess: _Session, z, tf, name, lo, hi) -> float:
         coarse = cand[::stride]
         best = coarse[int(np.argmin(_finite(sess.scan(z, tf, name, coarse))))]
         cand = cand[(cand >= best - stride) & (cand <= best + stride)]
-    return float(cand[int(np.argmin(_finite(sess.scan(z, tf, name, cand))))])
+    losses = _finite(sess.scan(z, tf, name, cand))
+    best = int(np.argmin(losses))
+    if math.isfinite(losses[best]):  # a point of the fit, at full size: in the history
+        sess.log(float(losses[best]))
+    return float(cand[best])
 
 
 def _finite(x: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(x), x, np.inf)
 
 
-def _integer_phase(sess: _Session, z, tf, ints, bnds, sizes):
+def _integer_phase(sess: _Session, z, tf, ints, bnds, sizes, start: _Start | None = None):
     """Relaxed solve, scans, final solve (see `fit`). Returns (z, tf, solved)."""
     if len(sizes) > 1:  # the coarse levels only, each ending early
-        relaxed = sess.solve(z, tf, sizes[:-1], "relaxed integers, ", rough=True)
+        relaxed = sess.solve(z, tf, sizes[:-1], "relaxed integers, ", rough=True, start=start)
     else:
-        relaxed = sess.solve(z, tf, sizes, "relaxed integers, ")
+        relaxed = sess.solve(z, tf, sizes, "relaxed integers, ", start=start)
     if relaxed.nonfinite:
         return relaxed.z, tf, relaxed
     z = relaxed.z
@@ -829,23 +875,20 @@ STALL_STEPS = 4
 """Levenberg-Marquardt ends after this many steps in a row without a gain above rtol
 (rejected trials included), once a step has lowered the loss."""
 
-_LM_TAU = 0.1
-"""Levenberg-Marquardt's first damping, relative to each variable's curvature."""
+_LM_TAU = 0.01
+"""Levenberg-Marquardt's first damping, relative to each variable's curvature: its first
+step is 1 / (1 + tau) of the Gauss-Newton step along each variable; a rejected trial
+costs one render, so starting near Gauss-Newton is cheap when it overshoots.
+(optimistix's own LM starts at a damping of 1 whatever the problem's scale; on a
+mean-squared-error loss over many pixels the curvature is often 1e-3..1e-1, so its first
+steps were short gradient steps: the 1-parameter wireframe fit spent 5 of 13 steps so.)"""
 
-
-def _lm_scale(jac: np.ndarray) -> np.ndarray:
-    """(k,) float32 scale s of the variables that Levenberg-Marquardt solves for, u = s z,
-    from the start Jacobian `jac` (n, k): s_i^2 = tau (J^T J)_ii, so each scaled variable
-    has curvature 1 / tau. optimistix's LM starts with damping 1 whatever the scale of the
-    problem (the trust region's first step size); on a mean-squared-error loss over many
-    pixels (J^T J)_ii is often 1e-3..1e-1, so that first damping is 10-1000x the
-    curvature and the first steps are short gradient steps (the 1-parameter wireframe
-    fit spent 5 of its 13 steps so). Scaled, the first step is 1 / (1 + tau) of the
-    Gauss-Newton step; the trust region still shrinks it when the model is poor.
-    Columns that are zero or not finite keep scale 1."""
-    d = np.sum(np.asarray(jac, np.float64) ** 2, axis=0)
-    ok = np.isfinite(d) & (d > 0)
-    return np.where(ok, np.sqrt(_LM_TAU * np.where(ok, d, 1.0)), 1.0).astype(np.float32)
+_LM_SHRINK = 0.1
+"""The most the damping shrinks after one accepted step (Nielsen's rule caps it at 1/3):
+the damping makes convergence linear with a ratio of about the damping, so after good
+steps it should fall fast. Measured at 128² (renders to the side-by-side loss, wireframe
+width / waves): tau 0.1 and 1/3: 9 / -; tau 0.1 and 1/10: 9 / 17; tau 0.01 and 1/10
+(these values): 7 / 13; tau 0.001: 7 / 13."""
 
 
 def _insensitive(packing: Packing, jac: np.ndarray) -> list[str]:
@@ -1008,10 +1051,11 @@ def fit(
     )
     try:
         ints = [n for n in names if infos[n].integer]
-        z, tf, success, status, insensitive = _run(
+        z, tf, success, status, insensitive, loss = _run(
             sess, z, tf, ints, bnds, integer_search, _level_sizes(full, pyramid)
         )
-        loss, _ = sess.jacobian(z, tf)  # the end check: the loss at full size
+        if loss is None:  # the end check: the loss at full size
+            loss = sess.jacobian(z, tf).loss
     finally:
         bar.close()
     values = {n: np.asarray(v) for n, v in packing.from_z(jnp.asarray(z), tf).items()}
@@ -1068,16 +1112,24 @@ def _check_starts(names, starts, bnds, infos) -> None:
 
 
 def _run(sess: _Session, z, tf, ints, bnds, integer_search, sizes):
-    """The phases of a fit. Returns (z, tf, success, status, insensitive names)."""
+    """The phases of a fit. Returns (z, tf, success, status, insensitive names, the loss
+    at z at full size when the last solve knows it, else None)."""
     slices = sess.packing.slices()
     if integer_search == "fixed":
         for n in ints:
             tf = tf.freeze(slices[n], float(sess.packing.from_z(jnp.asarray(z), tf)[n][0]))
-    start_loss, jac = sess.jacobian(z, tf)
-    sess.scale = _lm_scale(jac)
-    sess.log(start_loss)
+    # The start, evaluated at the first pyramid level (it seeds the first solve there).
+    # A derivative that is zero at every pixel of a filtered image may not be zero at
+    # full size (an edge moving inside one block), so zero columns are confirmed there.
+    start = sess.jacobian(z, tf, sizes[0])
+    start_loss = start.loss
+    sess.log(start_loss, sizes[0])
     frozen = np.asarray(tf.frozen)
-    insensitive = [n for n in _insensitive(sess.packing, jac) if not np.all(frozen[slices[n]])]
+    zero = _insensitive(sess.packing, start.jac)
+    insensitive = [n for n in zero if not np.all(frozen[slices[n]])]
+    if insensitive and tuple(sizes[0]) != tuple(sess.full):
+        full_jac = sess.jacobian(z, tf).jac
+        insensitive = [n for n in insensitive if n in _insensitive(sess.packing, full_jac)]
     for n in insensitive:
         tf = tf.freeze(slices[n], sess.packing.from_z(jnp.asarray(z), tf)[n])
     notes = (
@@ -1093,21 +1145,22 @@ def _run(sess: _Session, z, tf, ints, bnds, integer_search, sizes):
             f"stopped at the start: non-finite loss ({start_loss}) at the start "
             "values; check `init`, `bounds` and the target"
         )
-        return z, tf, False, status, insensitive
+        return z, tf, False, status, insensitive, None
     searching = [n for n in ints if n not in insensitive and integer_search == "auto"]
     free = [n for n in sess.packing.names if n not in insensitive and n not in ints]
     if not free and not searching:
         status = "nothing was fitted: every fitted parameter is insensitive or fixed"
-        return z, tf, False, "; ".join([status] + notes), insensitive
+        return z, tf, False, "; ".join([status] + notes), insensitive, None
     if not free:  # integers only: the scan is the whole search
         tf = _freeze_integers(sess, z, tf, searching, bnds)
-        return z, tf, True, "; ".join(["integer search over every candidate"] + notes), insensitive
+        status = "; ".join(["integer search over every candidate"] + notes)
+        return z, tf, True, status, insensitive, None
     if searching:
-        z, tf, solved = _integer_phase(sess, z, tf, searching, bnds, sizes)
+        z, tf, solved = _integer_phase(sess, z, tf, searching, bnds, sizes, start)
     else:
-        solved = sess.solve(z, tf, sizes, "")
+        solved = sess.solve(z, tf, sizes, "", start=start)
         z = solved.z
-    return z, tf, solved.ok, "; ".join([solved.status] + notes), insensitive
+    return z, tf, solved.ok, "; ".join([solved.status] + notes), insensitive, solved.loss
 
 
 def round_trip_fit(shader, mesh, size: int, hidden, start, *, supersample: int = 1, **fit_kw):

@@ -55,9 +55,9 @@ def probe_result():
 def test_cel_round_trip_recovers_thickness_levels_light_and_ambient(monkeypatch):
     solve_level, solves = _fit._Session._solve_level, []
 
-    def spy(self, z0, tf, size, label, coarse=False):
+    def spy(self, z0, tf, size, label, coarse=False, start=None):
         solves.append((label.split(",")[0], tuple(size), coarse))
-        return solve_level(self, z0, tf, size, label, coarse=coarse)
+        return solve_level(self, z0, tf, size, label, coarse=coarse, start=start)
 
     monkeypatch.setattr(_fit._Session, "_solve_level", spy)
     out = cel.round_trip(size=48, supersample=2)
@@ -79,8 +79,8 @@ def test_wireframe_round_trip_recovers_line_width():
     out = wireframe.round_trip(size=48)
     assert out["result"].success, out["result"].status
     assert out["error"] < 0.03, out["result"].params
-    # Marquardt's scaling (`_lm_scale`): 6 steps here; unscaled, optimistix's first
-    # damping of 1 made the first steps short gradient steps (13 steps).
+    # Marquardt's scaling (fit/_lm.py): 5 steps here; optimistix's own LM, whose first
+    # damping of 1 made the first steps short gradient steps, took 13.
     assert out["result"].steps <= 8, out["result"].steps
 
 
@@ -92,12 +92,11 @@ def test_wireframe_round_trip_recovers_line_width_and_colours():
     assert out["error"] < 0.03, res.params
     for name, hidden in wireframe.HIDDEN_COLORS.items():
         np.testing.assert_allclose(res.params[name], hidden, atol=0.01)
-
-
-def test_lm_scale_is_the_square_root_of_tau_times_the_curvature():
-    jac = np.array([[3.0, 0.0, np.nan], [4.0, 0.0, 1.0]])
-    s = _fit._lm_scale(jac)
-    np.testing.assert_allclose(s, [np.sqrt(_fit._LM_TAU * 25.0), 1.0, 1.0], rtol=1e-6)
+    # Renders per step: 1 for a trial, plus k = 9 when the step computed the Jacobian of
+    # the point accepted before it; the first step's Jacobian is the start check's.
+    steps = np.diff(res.render_counts)
+    assert res.render_counts[0] == 10 and steps[0] == 1, res.render_counts
+    assert set(steps.tolist()) <= {1, 10}, res.render_counts
 
 
 def test_a_coarse_level_ends_when_its_steps_stop_gaining(monkeypatch):
@@ -120,27 +119,36 @@ def test_a_coarse_level_ends_when_its_steps_stop_gaining(monkeypatch):
         monkeypatch.setattr(_fit, "COARSE_RTOL", rtol)
         res = fit.fit(PROBE, QUAD, None, None, **kw)
         assert res.success and res.loss < 1e-9, res.status
-    # rtol 0: the coarse level runs until optimistix's tolerances (or the stall rule of
-    # Levenberg-Marquardt) end it; rtol 1: it ends at its first accepted step that lowers
-    # the loss (after optimistix's first step, which evaluates the start).
-    assert coarse_steps[1] == 2 < coarse_steps[0], coarse_steps
+    # rtol 0: the coarse level runs until the solver's tolerances (or the stall rule of
+    # Levenberg-Marquardt) end it; rtol 1: it ends at its first step that lowers the loss
+    # (the first: the start, evaluated by the start check, seeds the solver).
+    assert coarse_steps[1] == 1 < coarse_steps[0], coarse_steps
 
 
 @pytest.mark.parametrize("real_steps", [2, 0])
 def test_levenberg_marquardt_ends_after_steps_without_gain(monkeypatch, real_steps):
     """At a loss floor (simulated: after `real_steps` true steps every step reports the
     last true loss) the solve ends as converged after `STALL_STEPS` flat steps, but only
-    once a step has lowered the loss: flat from the start (trials rejected after the
-    first step) it goes on to optimistix's own test."""
-    step, seen = _fit._solver_step, []
+    once a step has lowered the loss: flat from the start (as if every trial were
+    rejected) it goes on to the solver's own test."""
+    step, seen, jacobian = _fit._solver_step, [], _fit._Session.jacobian
+
+    def start(self, *args, **kwargs):  # the start check: its loss is the first floor
+        out = jacobian(self, *args, **kwargs)
+        seen.append(out.loss)
+        return out
 
     def floor(*args):
         y, dynamic, loss, ok = step(*args)
         seen.append(loss)
-        return y, dynamic, seen[min(len(seen), max(real_steps, 1)) - 1], ok
+        return y, dynamic, seen[min(len(seen), real_steps + 1) - 1], ok
 
+    monkeypatch.setattr(_fit._Session, "jacobian", start)
     monkeypatch.setattr(_fit, "_solver_step", floor)
-    # Tolerances optimistix's own test cannot meet in float32, so it does not end first.
+    # The solver's own test never passes (as at a floor that it cannot see), so only the
+    # stall rule or max_steps can end the solve.
+    terminate = _fit._solver_terminate
+    monkeypatch.setattr(_fit, "_solver_terminate", lambda *a: (False, terminate(*a)[1]))
     res = fit.fit(PROBE, QUAD, None, PROBE_TARGET, params=["color"], progress=False,
                   init={"color": (0.9, 0.1, 0.8)}, rtol=1e-9, atol=1e-12, max_steps=12)  # fmt: skip
     assert res.success == bool(real_steps), res.status
@@ -182,9 +190,10 @@ def test_several_views_and_times_with_a_mask_and_a_pyramid():
     assert res.success, res.status
     assert "pyramid level 2/2, 8x8" in res.status
     sizes = res.history_sizes
-    assert len(sizes) == len(res.history) and sizes[0] == sizes[-1] == (8, 8)
-    coarse = [i for i, at in enumerate(sizes) if at == (4, 4)]  # the 4x4 level's steps
-    assert coarse and 0 < min(coarse) and max(coarse) < len(sizes) - 1
+    # The start check (at the first level), the 4x4 level's steps, then the 8x8 level's.
+    assert len(sizes) == len(res.history) and sizes[0] == (4, 4) and sizes[-1] == (8, 8)
+    coarse = [i for i, at in enumerate(sizes) if at == (4, 4)]
+    assert len(coarse) > 1 and coarse == list(range(len(coarse)))
     np.testing.assert_allclose(res.params["color"], hidden["color"], atol=1e-4)
     assert res.loss < 1e-9
 

@@ -1,0 +1,218 @@
+"""Levenberg-Marquardt with Marquardt's scaling, as an optimistix least-squares solver.
+
+`LevenbergMarquardt` minimises 0.5 |r(y)|^2 like `optimistix.LevenbergMarquardt` and runs
+under `optimistix.least_squares` (or stepped by hand with `init`, `step`, `terminate`, as
+`fit` does), with three differences that matter when one evaluation of r is a render:
+
+- **Each Jacobian is computed once.** r is linearised at every trial (`jax.linearize`:
+  the forward evaluation); the k tangents that make the Jacobian are computed only for
+  an accepted point, at the next step, and kept: a rejected trial costs one evaluation.
+  (optimistix's solver re-materialises the Jacobian of its accepted point in every step.)
+- **Marquardt's scaling.** The damped system is (J^T J + lambda D) delta = -J^T r with
+  D = diag(J^T J) (its running maximum, Moré 1978), so the damping is relative to each
+  variable's curvature whatever its units; lambda starts at `tau` and follows Nielsen's
+  update (Madsen, Nielsen & Tingleff, "Methods for non-linear least squares problems",
+  2004): times max(`shrink`, 1 - (2 rho - 1)^3) after an accepted step (`shrink` 1/3
+  in Nielsen's rule), times 2, 4, 8... after rejected ones. rho is the actual over the
+  predicted reduction; a trial is accepted when rho > `accept`.
+- **An evaluated start can be handed in** (`seed`): a caller that has already computed
+  the residuals and the Jacobian at y0 (to check the start) does not pay for them twice.
+
+It ends (`terminate`) after an accepted step that moves y by no more than
+atol + rtol |y| and r by no more than atol + rtol |r| (each in `norm`, as optimistix's
+Cauchy test), or when a rejected trial's step is already that small (the damping has
+shrunk it below the tolerance). A trial whose residuals are not finite ends the solve
+with `optimistix.RESULTS.nonfinite`.
+
+Shapes: y is any pytree of float arrays (raveled to k scalars), r any pytree of arrays
+(raveled to n). The state keeps the (n,) residuals, the (n, k) Jacobian and the
+linearisation at the accepted point.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import optimistix as optx
+from jax.flatten_util import ravel_pytree
+
+
+__all__ = ["LevenbergMarquardt"]
+
+
+class _State(eqx.Module):
+    first_step: jax.Array  # () bool: y has not been evaluated yet
+    y_eval: Any  # the last trial point (y's structure)
+    residual: jax.Array  # (n,) residuals at the accepted y
+    lin: lx.FunctionLinearOperator  # the linearisation of r at the accepted y
+    jac: jax.Array  # (n, k) the Jacobian at the accepted y, when `fresh`
+    fresh: jax.Array  # () bool: `jac` belongs to the accepted y
+    diag: jax.Array  # (k,) running maximum of diag(J^T J): Marquardt's D
+    damping: jax.Array  # () lambda
+    nu: jax.Array  # () Nielsen's growth factor for the next rejection
+    aux: Any
+    trial_loss: jax.Array  # () |r(y_eval)|^2 of the last trial (inf before any)
+    tangents: jax.Array  # () int32: tangents (Jacobian columns) computed by the last step
+    terminate: jax.Array  # () bool
+    result: optx.RESULTS
+
+
+def _flat_fn(fn, y, args):
+    """fn on a flat (k,) vector, returning flat (n,) residuals and aux."""
+    _, unravel = ravel_pytree(y)
+
+    def flat(x):
+        out, aux = fn(unravel(x), args)
+        return ravel_pytree(out)[0], aux
+
+    return flat
+
+
+def _linearise(fn, y, args):
+    x, _ = ravel_pytree(y)
+    r, lin_fn, aux = jax.linearize(_flat_fn(fn, y, args), x, has_aux=True)
+    return r, lx.FunctionLinearOperator(lin_fn, jax.eval_shape(lambda: x)), aux
+
+
+def _zeros_like(struct):
+    """Zero arrays in place of the `jax.ShapeDtypeStruct` leaves of `struct`."""
+    is_struct = lambda t: isinstance(t, jax.ShapeDtypeStruct)  # noqa: E731
+    return jax.tree_util.tree_map(
+        lambda t: jnp.zeros(t.shape, t.dtype) if is_struct(t) else t, struct, is_leaf=is_struct
+    )
+
+
+def _select(pred, a, b):
+    """`a` where `pred`, else `b`, leaf by leaf over the arrays (the rest is `a`'s)."""
+    da, static = eqx.partition(a, eqx.is_array)
+    db, _ = eqx.partition(b, eqx.is_array)
+    return eqx.combine(jax.tree_util.tree_map(lambda u, v: jnp.where(pred, u, v), da, db), static)
+
+
+class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
+    """Levenberg-Marquardt with Marquardt's scaling and one Jacobian per accepted point
+    (see the module docstring). `rtol`, `atol`, `norm`: the termination test, as
+    optimistix's solvers; `tau`: the first damping, relative to each variable's
+    curvature; `accept`: the smallest ratio of actual to predicted reduction accepted;
+    `shrink`: the smallest factor by which one accepted step divides the damping."""
+
+    rtol: float
+    atol: float
+    norm: Callable = optx.max_norm
+    tau: float = 0.1
+    accept: float = 1e-4
+    shrink: float = 1.0 / 3.0
+
+    def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> _State:
+        del options, f_struct, tags
+        x, _ = ravel_pytree(y)
+        r_struct, lin_struct, _ = eqx.filter_eval_shape(_linearise, fn, y, args)
+        k, n, dt = x.size, r_struct.size, x.dtype
+        lin = _zeros_like(lin_struct)
+        return _State(
+            first_step=jnp.array(True),
+            y_eval=y,
+            residual=jnp.zeros((n,), r_struct.dtype),
+            lin=lin,
+            jac=jnp.zeros((n, k), r_struct.dtype),
+            fresh=jnp.array(True),
+            diag=jnp.zeros((k,), dt),
+            damping=jnp.asarray(self.tau, dt),
+            nu=jnp.asarray(2.0, dt),
+            aux=_zeros_like(aux_struct),
+            trial_loss=jnp.asarray(jnp.inf, r_struct.dtype),
+            tangents=jnp.array(0, jnp.int32),
+            terminate=jnp.array(False),
+            result=optx.RESULTS.successful,
+        )
+
+    def seed(self, state: _State, residual, jacobian) -> _State:
+        """`state` (from `init` at y) with y already evaluated: `residual` (n,) and
+        `jacobian` (n, k) at y. The first step then takes a Marquardt step at once."""
+        residual, jacobian = jnp.asarray(residual), jnp.asarray(jacobian)
+        if residual.shape != state.residual.shape or jacobian.shape != state.jac.shape:
+            raise ValueError(
+                f"seed: expected residual {state.residual.shape} and jacobian "
+                f"{state.jac.shape}, got {residual.shape} and {jacobian.shape}"
+            )
+        return eqx.tree_at(
+            lambda s: (s.first_step, s.residual, s.jac, s.diag, s.trial_loss),
+            state,
+            (
+                jnp.array(False),
+                residual.astype(state.residual.dtype),
+                jacobian.astype(state.jac.dtype),
+                jnp.sum(jacobian**2, axis=0).astype(state.diag.dtype),
+                jnp.sum(residual**2).astype(state.trial_loss.dtype),
+            ),
+        )
+
+    def step(self, fn, y, args, options, state: _State, tags):
+        del options, tags
+        x, unravel = ravel_pytree(y)
+        k = x.size
+        # The Jacobian of the accepted point: its k tangents, once (after its acceptance).
+        need = ~state.fresh & ~state.first_step
+        jac = jax.lax.cond(need, lambda: state.lin.as_matrix(), lambda: state.jac)
+        diag = jnp.where(need, jnp.maximum(state.diag, jnp.sum(jac**2, axis=0)), state.diag)
+        # Marquardt's step, by QR of the column-scaled system [J / s; sqrt(lambda) I]
+        # (s = sqrt(D); zero columns keep s = 1, so the system stays regular).
+        s = jnp.sqrt(jnp.where(diag > 0, diag, 1.0))
+        aug = jnp.concatenate([jac / s, jnp.sqrt(state.damping) * jnp.eye(k, dtype=jac.dtype)])
+        q, rr = jnp.linalg.qr(aug)
+        rhs = q.T @ jnp.concatenate([-state.residual, jnp.zeros((k,), jac.dtype)])
+        delta = jnp.where(state.first_step, 0.0, jax.scipy.linalg.solve_triangular(rr, rhs) / s)
+        # The trial: one evaluation (the forward pass of its linearisation).
+        x_eval = x + delta
+        r_eval, lin_eval, aux_eval = _linearise(fn, unravel(x_eval), args)
+        lin_eval = eqx.combine(  # the jaxpr of `init`, so the state keeps one structure
+            eqx.filter(lin_eval, eqx.is_array), eqx.filter(state.lin, eqx.is_array, inverse=True)
+        )
+        loss = jnp.sum(state.residual**2)
+        trial_loss = jnp.sum(r_eval**2)
+        predicted = loss - jnp.sum((state.residual + jac @ delta) ** 2)
+        rho = (loss - trial_loss) / jnp.where(predicted > 0, predicted, 1.0)
+        finite = jnp.isfinite(trial_loss)
+        accept = state.first_step | (finite & (predicted > 0) & (rho > self.accept))
+        # Nielsen's damping update.
+        shrink = jnp.maximum(self.shrink, 1.0 - (2.0 * rho - 1.0) ** 3)
+        damping = jnp.where(state.first_step, state.damping, state.damping * shrink)
+        damping = jnp.where(accept, damping, state.damping * state.nu)
+        nu = jnp.where(accept, 2.0, 2.0 * state.nu)
+        # Termination: optimistix's Cauchy test on an accepted step; a rejected step that
+        # is already below the y tolerance will not get any larger a gain.
+        y_small = self.norm(jnp.abs(delta) / (self.atol + self.rtol * jnp.abs(x))) < 1
+        f_diff = jnp.abs(r_eval - state.residual)
+        f_small = self.norm(f_diff / (self.atol + self.rtol * jnp.abs(state.residual))) < 1
+        done = jnp.where(accept, ~state.first_step & y_small & f_small, y_small)
+        y_new = unravel(jnp.where(accept, x_eval, x))
+        new = _State(
+            first_step=jnp.array(False),
+            y_eval=unravel(x_eval),
+            residual=jnp.where(accept, r_eval, state.residual),
+            lin=_select(accept, lin_eval, state.lin),
+            jac=jac,
+            fresh=~accept,
+            diag=diag,
+            damping=damping.astype(state.damping.dtype),
+            nu=nu.astype(state.nu.dtype),
+            aux=_select(accept, aux_eval, state.aux),
+            trial_loss=trial_loss,
+            tangents=jnp.where(need, k, 0).astype(jnp.int32),
+            terminate=done | ~finite,
+            result=optx.RESULTS.where(finite, optx.RESULTS.successful, optx.RESULTS.nonfinite),
+        )
+        return y_new, new, new.aux
+
+    def terminate(self, fn, y, args, options, state: _State, tags):
+        del fn, y, args, options, tags
+        return state.terminate, state.result
+
+    def postprocess(self, fn, y, aux, args, options, state, tags, result):
+        del fn, aux, args, options, tags, result
+        return y, state.aux, {}

@@ -1,0 +1,128 @@
+"""`jaxshade.fit.LevenbergMarquardt` (fit/_lm.py) on small least-squares problems,
+without pixels: it solves them under `optimistix.least_squares` as optimistix's own LM
+does, its iterates do not depend on the variables' units (Marquardt's scaling), each
+accepted point's Jacobian is computed once (a rejected trial costs one evaluation), an
+evaluated start can be handed in, and a non-finite trial ends the solve."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+import pytest
+from jaxshade.fit import LevenbergMarquardt  # pyright: ignore[reportMissingImports]
+
+
+T = jnp.linspace(0.0, 3.0, 40)
+TRUE = jnp.array([2.0, -1.3, 0.5])
+
+
+def curve(p):
+    return p[0] * jnp.exp(p[1] * T) + p[2]
+
+
+def residuals(p, args):
+    return curve(p) - curve(TRUE), None
+
+
+def run_by_hand(solver, fn, y, steps, args=None, state=None):
+    """(states after each step, accepted y after each step), stepping as `jaxshade.fit`
+    does (from `state` when given, else from `init`)."""
+    if state is None:
+        f_struct, aux_struct = jax.eval_shape(lambda: fn(y, args))
+        state = solver.init(fn, y, args, {}, f_struct, aux_struct, frozenset())
+    step = eqx.filter_jit(lambda y, s: solver.step(fn, y, args, {}, s, frozenset())[:2])
+    states, ys = [], []
+    for _ in range(steps):
+        y, state = step(y, state)
+        states.append(state)
+        ys.append(y)
+        if bool(state.terminate):
+            break
+    return states, ys
+
+
+def jacobian(p):
+    return jax.jacfwd(lambda q: residuals(q, None)[0])(p)
+
+
+def test_solves_a_curve_fit_under_optimistix_least_squares_like_optimistix_lm():
+    y0 = jnp.array([1.0, -0.5, 0.0])
+    ours = optx.least_squares(residuals, LevenbergMarquardt(rtol=1e-8, atol=1e-10), y0,
+                              max_steps=100)  # fmt: skip
+    theirs = optx.least_squares(residuals, optx.LevenbergMarquardt(rtol=1e-8, atol=1e-10), y0,
+                                max_steps=100)  # fmt: skip
+    np.testing.assert_allclose(ours.value, TRUE, rtol=1e-4)
+    np.testing.assert_allclose(ours.value, theirs.value, rtol=1e-4)
+
+
+def test_pytree_variables_and_residuals():
+    def fn(p, args):
+        return {"a": p["x"] ** 2 - 4.0, "b": p["y"] - jnp.array([1.0, -2.0])}, None
+
+    y0 = {"x": jnp.array(3.0), "y": jnp.array([0.0, 5.0])}
+    sol = optx.least_squares(fn, LevenbergMarquardt(rtol=1e-8, atol=1e-10), y0, max_steps=100)
+    np.testing.assert_allclose(sol.value["x"], 2.0, rtol=1e-5)
+    np.testing.assert_allclose(sol.value["y"], [1.0, -2.0], atol=1e-5)
+
+
+def test_iterates_do_not_depend_on_the_units_of_the_variables():
+    """Marquardt's scaling: the damping is relative to each variable's curvature, so a
+    variable measured in units 1000x smaller takes the same steps (in its own units).
+    With a damping of lambda times the identity instead, the scaled variable's steps
+    would be damped a million times more."""
+    units = jnp.array([1.0, 1e-3, 1.0])
+    solver = LevenbergMarquardt(rtol=0.0, atol=0.0)
+    y0 = jnp.array([1.0, -0.5, 0.0])
+    a, _ = run_by_hand(solver, residuals, y0, 8)
+    b, _ = run_by_hand(solver, lambda q, args: residuals(q * units, args), y0 / units, 8)
+    la = [float(jnp.sum(s.residual**2)) for s in a]
+    lb = [float(jnp.sum(s.residual**2)) for s in b]
+    np.testing.assert_allclose(lb[:6], la[:6], rtol=1e-3)  # beyond: float32 round-off
+    assert la[5] < 1e-6 * la[0]
+
+
+def test_each_jacobian_is_computed_once_and_rejected_trials_cost_one_evaluation():
+    """A first damping far too small (tau 1e-6: a Gauss-Newton step from far away) makes
+    trials get rejected; the tangents are computed in the step after an accepted
+    point's evaluation only, and the Jacobian kept equals jacfwd at that point."""
+    solver = LevenbergMarquardt(rtol=1e-8, atol=1e-10, tau=1e-6)
+    y = jnp.array([0.3, 0.8, -1.0])
+    states, ys = run_by_hand(solver, residuals, y, 40)
+    accepted = [not bool(s.fresh) for s in states]  # fresh: the Jacobian is still current
+    tangents = [int(s.tangents) for s in states]
+    assert not all(accepted[1:]), "this start was meant to give rejected trials"
+    assert tangents[0] == 0  # the first step evaluates the start only
+    for i in range(1, len(states)):
+        assert tangents[i] == (3 if accepted[i - 1] else 0), (i, accepted, tangents)
+        # The Jacobian the step used is that of the accepted point it started from.
+        np.testing.assert_allclose(states[i].jac, jacobian(ys[i - 1]), rtol=1e-4, atol=1e-5)
+
+
+def test_a_seeded_start_skips_its_evaluation():
+    solver = LevenbergMarquardt(rtol=1e-8, atol=1e-10)
+    y0 = jnp.array([1.0, -0.5, 0.0])
+    plain, _ = run_by_hand(solver, residuals, y0, 3)
+    f_struct = jax.eval_shape(lambda: residuals(y0, None)[0])
+    state = solver.init(residuals, y0, None, {}, f_struct, None, frozenset())
+    r0 = residuals(y0, None)[0]
+    state = solver.seed(state, r0, jacobian(y0))
+    seeded, _ = run_by_hand(solver, residuals, y0, 2, state=state)
+    # Its first step is the plain run's second (the first trial), and so on.
+    np.testing.assert_allclose(seeded[0].y_eval, plain[1].y_eval, rtol=1e-5)
+    np.testing.assert_allclose(seeded[1].y_eval, plain[2].y_eval, rtol=1e-5)
+    assert int(seeded[0].tangents) == 0  # the seed's Jacobian is used as given
+    with pytest.raises(ValueError, match=r"seed: expected residual \(40,\)"):
+        solver.seed(state, r0[:3], jnp.zeros((40, 3)))
+
+
+def test_a_non_finite_trial_ends_the_solve_as_nonfinite():
+    def fn(p, args):  # NaN once p[0] goes below 0.5: the first step goes there
+        return jnp.sqrt(p[0] - 0.5) + 0.0 * p - jnp.array([0.0, 0.0]), None
+
+    solver = LevenbergMarquardt(rtol=1e-8, atol=1e-10, tau=1e-6)
+    states, ys = run_by_hand(solver, fn, jnp.array([2.0, 1.0]), 10)
+    last, y = states[-1], ys[-1]
+    assert bool(last.terminate) and last.result == optx.RESULTS.nonfinite
+    assert not np.isfinite(float(last.trial_loss))
+    assert np.all(np.isfinite(np.asarray(y)))  # the accepted point stays finite
