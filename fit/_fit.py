@@ -326,9 +326,10 @@ def _state_loss(state) -> jax.Array:
 
 def _trial_finite(state) -> jax.Array:
     """False when the point the solver evaluates next (Levenberg-Marquardt: the trial it
-    has just evaluated, or its loss there) is not finite."""
+    has just evaluated) is not finite. (A finite trial whose loss is not finite is
+    rejected by Levenberg-Marquardt, and its damping grows.)"""
     if isinstance(state, _LMState):
-        return jnp.all(jnp.isfinite(_vector(state.y_eval))) & jnp.isfinite(state.trial_loss)
+        return jnp.all(jnp.isfinite(_vector(state.y_eval)))
     trial = getattr(state, "y_eval", None)
     if trial is None:
         trial = getattr(state, "simplex", None)
@@ -772,8 +773,7 @@ class _Session:
                 what = (
                     f"the loss became {step_loss}"
                     if not math.isfinite(step_loss)
-                    else "a trial point or its loss is not finite (a NaN or infinite "
-                    "derivative, or a NaN render?)"
+                    else "the solver's next point is not finite (a NaN or infinite derivative?)"
                 )
                 status = f"stopped at step {self.steps} ({label}): non-finite value: {what}"
                 return solved(False, status, nonfinite=True)

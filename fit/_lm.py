@@ -20,9 +20,10 @@ under `optimistix.least_squares` (or stepped by hand with `init`, `step`, `termi
 
 It ends (`terminate`) after an accepted step that moves y by no more than
 atol + rtol |y| and r by no more than atol + rtol |r| (each in `norm`, as optimistix's
-Cauchy test), or when a rejected trial's step is already that small (the damping has
-shrunk it below the tolerance). A trial whose residuals are not finite ends the solve
-with `optimistix.RESULTS.nonfinite`.
+Cauchy test). A trial whose residuals are not finite (a step out of the function's
+domain) is rejected like a poor one, and the damping grows; a non-finite trial point (a
+NaN or infinite derivative) or a non-finite start ends the solve with
+`optimistix.RESULTS.nonfinite`.
 
 Shapes: y is any pytree of float arrays (raveled to k scalars), r any pytree of arrays
 (raveled to n). The state keeps the (n,) residuals, the (n, k) Jacobian and the
@@ -60,6 +61,10 @@ class _State(eqx.Module):
     tangents: jax.Array  # () int32: tangents (Jacobian columns) computed by the last step
     terminate: jax.Array  # () bool
     result: optx.RESULTS
+
+
+_DAMPING_MIN, _DAMPING_MAX = 1e-12, 1e20
+"""The range of lambda (relative to the curvature D)."""
 
 
 def _flat_fn(fn, y, args):
@@ -175,21 +180,35 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         )
         loss = jnp.sum(state.residual**2)
         trial_loss = jnp.sum(r_eval**2)
-        predicted = loss - jnp.sum((state.residual + jac @ delta) ** 2)
+        # The reduction the linear model predicts for delta: |r|^2 - |r + J delta|^2,
+        # which for the solution of the damped system is |J delta|^2 + 2 lambda |s delta|^2
+        # (positive, and without the cancellation of a difference of two sums).
+        predicted = jnp.sum((jac @ delta) ** 2) + 2.0 * state.damping * jnp.sum((s * delta) ** 2)
         rho = (loss - trial_loss) / jnp.where(predicted > 0, predicted, 1.0)
+        # A trial whose residuals are not finite (outside the function's domain) is
+        # rejected like a poor one; a non-finite point (a NaN or infinite derivative) or a
+        # non-finite start ends the solve. A step too small to change y in its precision
+        # (a zero gradient, or the damping at its largest) is accepted: it is the same
+        # point, and the test below then ends the solve.
         finite = jnp.isfinite(trial_loss)
-        accept = state.first_step | (finite & (predicted > 0) & (rho > self.accept))
-        # Nielsen's damping update.
+        same = jnp.all(x_eval == x)
+        gain = (predicted > 0) & (rho > self.accept)
+        accept = finite & (state.first_step | same | gain)
+        broken = ~jnp.all(jnp.isfinite(x_eval)) | (state.first_step & ~finite)
+        # Nielsen's damping update, kept within [_DAMPING_MIN, _DAMPING_MAX] so that it
+        # neither underflows (zero columns need it > 0) nor overflows after many rejections.
         shrink = jnp.maximum(self.shrink, 1.0 - (2.0 * rho - 1.0) ** 3)
         damping = jnp.where(state.first_step, state.damping, state.damping * shrink)
         damping = jnp.where(accept, damping, state.damping * state.nu)
-        nu = jnp.where(accept, 2.0, 2.0 * state.nu)
-        # Termination: optimistix's Cauchy test on an accepted step; a rejected step that
-        # is already below the y tolerance will not get any larger a gain.
-        y_small = self.norm(jnp.abs(delta) / (self.atol + self.rtol * jnp.abs(x))) < 1
+        damping = jnp.clip(damping, _DAMPING_MIN, _DAMPING_MAX)
+        nu = jnp.where(accept, 2.0, jnp.minimum(2.0 * state.nu, _DAMPING_MAX))
+        # Termination: optimistix's Cauchy test (y and r both move by less than the
+        # tolerances), on an accepted step after the first.
+        moved = jnp.abs(x_eval - x)  # delta as it is represented: 0 for `same`
+        y_small = self.norm(moved / (self.atol + self.rtol * jnp.abs(x))) < 1
         f_diff = jnp.abs(r_eval - state.residual)
         f_small = self.norm(f_diff / (self.atol + self.rtol * jnp.abs(state.residual))) < 1
-        done = jnp.where(accept, ~state.first_step & y_small & f_small, y_small)
+        done = accept & ~state.first_step & y_small & f_small
         y_new = unravel(jnp.where(accept, x_eval, x))
         new = _State(
             first_step=jnp.array(False),
@@ -204,8 +223,8 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
             aux=_select(accept, aux_eval, state.aux),
             trial_loss=trial_loss,
             tangents=jnp.where(need, k, 0).astype(jnp.int32),
-            terminate=done | ~finite,
-            result=optx.RESULTS.where(finite, optx.RESULTS.successful, optx.RESULTS.nonfinite),
+            terminate=done | broken,
+            result=optx.RESULTS.where(broken, optx.RESULTS.nonfinite, optx.RESULTS.successful),
         )
         return y_new, new, new.aux
 

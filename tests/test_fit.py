@@ -96,7 +96,7 @@ def test_wireframe_round_trip_recovers_line_width_and_colours():
     # the point accepted before it; the first step's Jacobian is the start check's.
     steps = np.diff(res.render_counts)
     assert res.render_counts[0] == 10 and steps[0] == 1, res.render_counts
-    assert set(steps.tolist()) <= {1, 10}, res.render_counts
+    assert set(steps.tolist()) == {1, 10}, res.render_counts
 
 
 def test_a_coarse_level_ends_when_its_steps_stop_gaining(monkeypatch):

@@ -2,7 +2,8 @@
 without pixels: it solves them under `optimistix.least_squares` as optimistix's own LM
 does, its iterates do not depend on the variables' units (Marquardt's scaling), each
 accepted point's Jacobian is computed once (a rejected trial costs one evaluation), an
-evaluated start can be handed in, and a non-finite trial ends the solve."""
+evaluated start can be handed in, the damping follows Nielsen's rule, a trial out of the
+function's domain is rejected, and a non-finite point ends the solve."""
 
 import equinox as eqx
 import jax
@@ -116,13 +117,48 @@ def test_a_seeded_start_skips_its_evaluation():
         solver.seed(state, r0[:3], jnp.zeros((40, 3)))
 
 
-def test_a_non_finite_trial_ends_the_solve_as_nonfinite():
-    def fn(p, args):  # NaN once p[0] goes below 0.5: the first step goes there
-        return jnp.sqrt(p[0] - 0.5) + 0.0 * p - jnp.array([0.0, 0.0]), None
+def test_a_trial_out_of_the_domain_is_rejected_and_the_solve_recovers():
+    """sqrt(p0 - 0.5) - 0.2: from p0 = 2 the first (near Gauss-Newton) step lands below
+    0.5, a NaN loss; it is rejected like a poor trial and the damped steps reach 0.54."""
 
-    solver = LevenbergMarquardt(rtol=1e-8, atol=1e-10, tau=1e-6)
-    states, ys = run_by_hand(solver, fn, jnp.array([2.0, 1.0]), 10)
-    last, y = states[-1], ys[-1]
-    assert bool(last.terminate) and last.result == optx.RESULTS.nonfinite
-    assert not np.isfinite(float(last.trial_loss))
-    assert np.all(np.isfinite(np.asarray(y)))  # the accepted point stays finite
+    def fn(p, args):
+        return jnp.sqrt(p[0] - 0.5) - 0.2 + 0.0 * p, None
+
+    solver = LevenbergMarquardt(rtol=1e-6, atol=1e-9, tau=1e-6)
+    states, ys = run_by_hand(solver, fn, jnp.array([2.0, 1.0]), 60)
+    assert not np.isfinite(float(states[1].trial_loss)) and bool(states[1].fresh)
+    assert states[-1].result == optx.RESULTS.successful and bool(states[-1].terminate)
+    np.testing.assert_allclose(ys[-1][0], 0.54, rtol=1e-4)
+
+
+def test_a_non_finite_point_or_start_ends_the_solve_as_nonfinite():
+    def fn(p, args):  # an infinite derivative at p = 0: the next point is NaN
+        return jnp.sqrt(jnp.abs(p)) - 1.0, None
+
+    solver = LevenbergMarquardt(rtol=1e-8, atol=1e-10)
+    states, ys = run_by_hand(solver, fn, jnp.array([0.0]), 10)
+    assert bool(states[-1].terminate) and states[-1].result == optx.RESULTS.nonfinite
+    assert np.all(np.isfinite(np.asarray(ys[-1])))  # the accepted point stays finite
+    states, _ = run_by_hand(solver, lambda p, a: (jnp.log(p - 5.0), None), jnp.array([1.0]), 5)
+    assert len(states) == 1 and states[0].result == optx.RESULTS.nonfinite
+
+
+def test_damping_follows_nielsens_rule():
+    """On a linear problem the model is exact (rho = 1), so each accepted step divides
+    the damping by the most allowed, 1 / `shrink`; a run of rejections (a problem the
+    first damping overshoots) multiplies it by 2, then 4, 8."""
+    a = jnp.array([[1.0, 2.0], [3.0, -1.0], [0.5, 0.5]])
+    b = jnp.array([1.0, 2.0, 3.0])
+    solver = LevenbergMarquardt(rtol=0.0, atol=0.0, tau=0.5, shrink=0.1)
+    states, _ = run_by_hand(solver, lambda p, args: (a @ p - b, None), jnp.zeros(2), 4)
+    damping = [float(s.damping) for s in states]
+    np.testing.assert_allclose(damping, [0.5, 0.05, 0.005, 0.0005], rtol=1e-4)
+    # arctan(1e3 (p - 1)) from p = 1.01: Gauss-Newton overshoots far past 1.
+    solver = LevenbergMarquardt(rtol=1e-6, atol=1e-9, tau=1e-6)
+    fn = lambda p, args: (jnp.arctan(1e3 * (p - 1.0)), None)  # noqa: E731
+    states, _ = run_by_hand(solver, fn, jnp.array([1.01]), 6)
+    rejected = [i for i in range(1, 4) if bool(states[i].fresh)]
+    assert rejected == [1, 2, 3], [bool(s.fresh) for s in states]
+    np.testing.assert_allclose(
+        [float(states[i].damping) for i in (1, 2, 3)], [2e-6, 8e-6, 6.4e-5], rtol=1e-4
+    )
