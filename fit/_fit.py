@@ -328,8 +328,6 @@ def _trial_finite(state) -> jax.Array:
     """False when the point the solver evaluates next (Levenberg-Marquardt: the trial it
     has just evaluated) is not finite. (A finite trial whose loss is not finite is
     rejected by Levenberg-Marquardt, and its damping grows.)"""
-    if isinstance(state, _LMState):
-        return jnp.all(jnp.isfinite(_vector(state.y_eval)))
     trial = getattr(state, "y_eval", None)
     if trial is None:
         trial = getattr(state, "simplex", None)
@@ -839,10 +837,10 @@ def _finite(x: np.ndarray) -> np.ndarray:
 
 def _integer_phase(sess: _Session, z, tf, ints, bnds, sizes, start: _Start | None = None):
     """Relaxed solve, scans, final solve (see `fit`). Returns (z, tf, solved)."""
-    if len(sizes) > 1:  # the coarse levels only, each ending early
-        relaxed = sess.solve(z, tf, sizes[:-1], "relaxed integers, ", rough=True, start=start)
-    else:
-        relaxed = sess.solve(z, tf, sizes, "relaxed integers, ", start=start)
+    # With a pyramid, on the coarse levels only, each ending early; else at full size.
+    rough = len(sizes) > 1
+    relaxed = sess.solve(z, tf, sizes[:-1] if rough else sizes, "relaxed integers, ",
+                         rough=rough, start=start)  # fmt: skip
     if relaxed.nonfinite:
         return relaxed.z, tf, relaxed
     z = relaxed.z
