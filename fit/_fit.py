@@ -13,19 +13,20 @@ structure reuse them) to drive the progress bar, keep the loss history and count
 - "levenberg-marquardt" (default): `fit._lm.LevenbergMarquardt` on r, an optimistix
   least-squares solver (it runs under `optimistix.least_squares` too) written for
   residuals that cost a render: Marquardt's scaling (the damping relative to each
-  variable's curvature, from `_LM_TAU`), one forward-mode Jacobian per accepted point
-  (a rejected trial costs one render), and the start check's Jacobian handed in as its
-  first point (`seed`), so the start is not evaluated twice. It also ends, as converged,
-  after `STALL_STEPS` trials in a row that are rejected or gain no more than `rtol`
-  (relative), once a step has lowered the loss.
+  variable's curvature, from `_LM_TAU`), Broyden's secant update of the Jacobian after
+  a step its model predicted well (1 render) and a forward-mode Jacobian (1 + k
+  renders) only after one it predicted badly, a rejected trial, or before it ends; the
+  start check's Jacobian is handed in as its first point (`seed`), so the start is not
+  evaluated twice. It also ends, as converged, after `STALL_STEPS` trials in a row that
+  are rejected or gain no more than `rtol` (relative), once a step has lowered the loss.
 - "bfgs": `optimistix.BFGS` on the loss, as `optimistix.minimise` runs it.
 - "nelder-mead": `optimistix.NelderMead` on the loss, the derivative-free baseline.
 
 Counting renders (`FitResult.renders`): a render is one forward image evaluation (of
 every view, whatever `supersample`). A forward-mode derivative over k scalars adds k (a
 Jacobian counts as its forward plus k tangents), a reverse-mode gradient adds 1. So a
-Levenberg-Marquardt step costs 1 (its trial) plus k when it computes the Jacobian of
-the point accepted at the step before; a BFGS step 2; a Nelder-Mead step 2 (the
+Levenberg-Marquardt step costs 1 (its trial) plus k when it computes the exact Jacobian
+of its point (a secant update costs nothing); a BFGS step 2; a Nelder-Mead step 2 (the
 reflection, then the expansion or contraction it leads to) plus k + 1 when it shrinks
 the simplex (its first step evaluates the k + 1 starting vertices). The start check (a
 Jacobian: 1 + k, at the first pyramid level; at full size too when a column is zero
@@ -339,7 +340,9 @@ def _trial_finite(state) -> jax.Array:
 
 def _make_solver(name: str, rtol: float, atol: float):
     if name == "levenberg-marquardt":
-        return LevenbergMarquardt(rtol=rtol, atol=atol, tau=_LM_TAU, shrink=_LM_SHRINK)
+        return LevenbergMarquardt(
+            rtol=rtol, atol=atol, tau=_LM_TAU, shrink=_LM_SHRINK, broyden=_LM_BROYDEN
+        )
     if name == "bfgs":
         return optx.BFGS(rtol=rtol, atol=atol)
     return optx.NelderMead(rtol=rtol, atol=atol)
@@ -686,11 +689,13 @@ class _Session:
         r, jac = np.asarray(r), np.asarray(jac)
         return _Start(np.asarray(z), size, float(np.sum(np.square(r, dtype=np.float64))), r, jac)
 
-    def scan(self, z, tf, name: str, values: np.ndarray) -> np.ndarray:
-        """Loss at full size for each value of the integer `name`, z otherwise as is:
-        chunks of `_SCAN_CHUNK` candidates (the last padded), one render each."""
+    def scan(self, z, tf, name: str, values: np.ndarray, size=None) -> np.ndarray:
+        """Loss at pyramid level `size` (full size: None) for each value of the integer
+        `name`, z otherwise as is: chunks of `_SCAN_CHUNK` candidates (the last padded),
+        one render each."""
         sl = self.packing.slices()[name]
-        problem, data = self.problem(), self.data(self.full, tf)
+        problem = self.problem()
+        data = self.data(self.full if size is None else tuple(size), tf)
         out = []
         for i in range(0, len(values), _SCAN_CHUNK):
             chunk = values[i : i + _SCAN_CHUNK]
@@ -723,7 +728,9 @@ class _Session:
     ) -> _Solved:
         """One continuous solve at pyramid level `size`. A `coarse` level (not the last)
         only starts the next one: it also ends after an accepted step that lowers its
-        loss by less than `COARSE_RTOL` (relative). Levenberg-Marquardt also ends, as
+        loss by less than `COARSE_RTOL` (relative; for Levenberg-Marquardt a step taken on
+        an exact Jacobian: a secant step's small gain says the model is stale, and the
+        solver renews it). Levenberg-Marquardt also ends, as
         converged, after `STALL_STEPS` trials in a row that are rejected or lower the loss
         by no more than `rtol` (relative), counted from its first step that lowered the
         loss: at the loss's float32 floor its damping otherwise grows through many
@@ -782,6 +789,8 @@ class _Session:
             done, result = _solver_terminate(solver, fn, y, data, dynamic, static)
             going = bool(result == optx.RESULTS.successful)
             gain_small = loss < prev < math.inf and prev - loss <= COARSE_RTOL * prev
+            if lm and not bool(dynamic.step_exact):  # a secant step's small gain: the
+                gain_small = False  # model may be stale; the solver renews it
             if coarse and gain_small and going:
                 return solved(True, f"coarse level done ({label})")
             if lm and not bool(done) and going:
@@ -815,19 +824,19 @@ def _candidates(lo: float, hi: float) -> np.ndarray:
     return np.arange(math.ceil(lo), math.floor(hi) + 1, dtype=np.float64)
 
 
-def _search_integer(sess: _Session, z, tf, name, lo, hi) -> float:
+def _search_integer(sess: _Session, z, tf, name, lo, hi, size=None) -> float:
     """The best integer value of `name` in [lo, hi] at z: every candidate, or coarse to
     fine (64 spread candidates, then the neighbourhood of the best) when there are more."""
     cand = _candidates(lo, hi)
     if len(cand) > _MAX_CANDIDATES:
         stride = math.ceil(len(cand) / _MAX_CANDIDATES)
         coarse = cand[::stride]
-        best = coarse[int(np.argmin(_finite(sess.scan(z, tf, name, coarse))))]
+        best = coarse[int(np.argmin(_finite(sess.scan(z, tf, name, coarse, size))))]
         cand = cand[(cand >= best - stride) & (cand <= best + stride)]
-    losses = _finite(sess.scan(z, tf, name, cand))
+    losses = _finite(sess.scan(z, tf, name, cand, size))
     best = int(np.argmin(losses))
-    if math.isfinite(losses[best]):  # a point of the fit, at full size: in the history
-        sess.log(float(losses[best]))
+    if math.isfinite(losses[best]):  # a point of the fit: in the history
+        sess.log(float(losses[best]), size)
     return float(cand[best])
 
 
@@ -839,12 +848,14 @@ def _integer_phase(sess: _Session, z, tf, ints, bnds, sizes, start: _Start | Non
     """Relaxed solve, scans, final solve (see `fit`). Returns (z, tf, solved)."""
     # With a pyramid, on the coarse levels only, each ending early; else at full size.
     rough = len(sizes) > 1
-    relaxed = sess.solve(z, tf, sizes[:-1] if rough else sizes, "relaxed integers, ",
-                         rough=rough, start=start)  # fmt: skip
+    rsizes = sizes[:-1] if rough else sizes
+    relaxed = sess.solve(z, tf, rsizes, "relaxed integers, ", rough=rough, start=start)
     if relaxed.nonfinite:
         return relaxed.z, tf, relaxed
     z = relaxed.z
-    tf = _freeze_integers(sess, z, tf, ints, bnds)
+    # Scored where the relaxed values were solved: at full size, band edges a little out
+    # of place favour finer quantisations (more, closer edges) over the right one.
+    tf = _freeze_integers(sess, z, tf, ints, bnds, rsizes[-1])
     solved = sess.solve(z, tf, [sess.full], "integers fixed, ")
     if solved.nonfinite:
         return solved.z, tf, solved
@@ -855,14 +866,15 @@ def _integer_phase(sess: _Session, z, tf, ints, bnds, sizes, start: _Start | Non
     return solved.z, tf, solved
 
 
-def _freeze_integers(sess: _Session, z, tf, ints, bnds) -> Transform:
-    """Scan each integer in turn at z (others frozen at their current rounding)."""
+def _freeze_integers(sess: _Session, z, tf, ints, bnds, size=None) -> Transform:
+    """Scan each integer in turn at z (others frozen at their current rounding), at
+    pyramid level `size` (full size: None)."""
     slices = sess.packing.slices()
     current = sess.packing.from_z(jnp.asarray(z), tf)
     for n in ints:  # start from the rounded relaxed values
         tf = tf.freeze(slices[n], float(np.clip(np.round(np.asarray(current[n])[0]), *bnds[n])))
     for n in ints:
-        tf = tf.freeze(slices[n], _search_integer(sess, z, tf, n, *bnds[n]))
+        tf = tf.freeze(slices[n], _search_integer(sess, z, tf, n, *bnds[n], size=size))
     return tf
 
 
@@ -887,6 +899,12 @@ the damping makes convergence linear with a ratio of about the damping, so after
 steps it should fall fast. Measured at 128² (renders to the side-by-side loss, wireframe
 width / waves): tau 0.1 and 1/3: 9 / -; tau 0.1 and 1/10: 9 / 17; tau 0.01 and 1/10
 (these values): 7 / 13; tau 0.001: 7 / 13."""
+
+_LM_BROYDEN = True
+"""Levenberg-Marquardt takes secant (Broyden) Jacobians after well-predicted steps (see
+`fit._lm`): 1 render a step instead of 1 + k. Measured at 128² (renders to the
+side-by-side loss / total renders, exact Jacobians -> secant ones): wireframe width
+7 / 9 -> 7 / 9, with colours 21 / 51 -> 11 / 29, waves 13 / 32 -> 8 / 30."""
 
 
 def _insensitive(packing: Packing, jac: np.ndarray) -> list[str]:
@@ -950,7 +968,8 @@ def fit(
       full size, so the levels share one compiled solver step (a coarse level's step
       costs a full render; its loss is smoother, not cheaper). "auto": levels down to
       about `COARSEST` = 12 pixels (`pyramid_levels`). A level before the last also
-      ends after an accepted step that gains less than `COARSE_RTOL` = 1e-2 (relative).
+      ends after an accepted step that gains less than `COARSE_RTOL` = 1e-2 (relative;
+      Levenberg-Marquardt: a step on an exact Jacobian).
     - `cameras`, `targets`, `times`: several views fitted at once (their residuals are
       stacked): `targets` has one image per view, `cameras` one camera per view (default
       `camera` for all) and `times` one time per view (default the `time` keyword).
@@ -977,12 +996,17 @@ def fit(
     relaxed solution only has to bring the integers' scan near; a fractional band count
     is not an image the target can match, so solving it to the end at full size cost
     most of the 128² cel fit for a 0.6% gain); without one, at full size; (2) a
-    scan at full size: each integer in turn is set to every candidate in its bounds
-    and the loss at the relaxed solution is scored (coarse to fine beyond 64
-    candidates); the best is kept; (3) the continuous solve at full size with the
-    integers fixed, then one more scan there and, if it moves an integer, one more
-    solve. Cost: two scans of one render per candidate (one compiled `lax.map` per 16
-    candidates) and up to three solves. The result's integers are always integral.
+    scan at the last level of the relaxed solve: each integer in turn is set to every
+    candidate in its bounds and the loss at the relaxed solution is scored on that
+    level's filtered images (coarse to fine beyond 64 candidates); the best is kept
+    (scored at full size instead, band edges a little out of place favour a finer
+    quantisation: from the 128² cel round trip's relaxed solution, 7 bands scored
+    0.5% better than the right 4 at full size and 2% worse on the 64² level); (3) the
+    continuous solve at full size with the integers fixed, then one more scan there, at
+    full size, and, if it moves an integer, one more solve. Cost: two scans of one
+    render per candidate (one compiled `lax.map` per 16 candidates) and up to three
+    solves. The result's integers are always integral. The search is global in the
+    integers but local in the continuous values (benchmarks/cel_starts.py).
 
     **Returns:** a `FitResult`.
 

@@ -2,12 +2,25 @@
 
 `LevenbergMarquardt` minimises 0.5 |r(y)|^2 like `optimistix.LevenbergMarquardt` and runs
 under `optimistix.least_squares` (or stepped by hand with `init`, `step`, `terminate`, as
-`fit` does), with three differences that matter when one evaluation of r is a render:
+`fit` does), with four differences that matter when one evaluation of r is a render:
 
-- **Each Jacobian is computed once.** r is linearised at every trial (`jax.linearize`:
-  the forward evaluation); the k tangents that make the Jacobian are computed only for
-  an accepted point, at the next step, and kept: a rejected trial costs one evaluation.
+- **Jacobians are computed only when needed.** r is linearised at every trial
+  (`jax.linearize`: the forward evaluation); the k tangents that make the exact
+  Jacobian are computed at the next step, only when that step asks for them, from the
+  linearisation kept for the accepted point. A rejected trial costs one evaluation.
   (optimistix's solver re-materialises the Jacobian of its accepted point in every step.)
+- **Broyden's secant update** (`broyden=True`; after Transtrum & Sethna, "Improvements to
+  the Levenberg-Marquardt algorithm for nonlinear least-squares minimization", 2012):
+  after an accepted step delta whose reduction the model predicted well (rho >
+  `secant_rho`) and that lowered the loss by more than `secant_gain` (relative), the
+  next Jacobian is J + (r_new - r - J delta) (D delta)^T / (delta^T D delta): exact
+  along delta, unchanged across it, and, in the metric D, independent of the units of
+  y. That step then costs one evaluation, not 1 + k. The exact Jacobian is computed
+  again after a step the model predicted badly or that gained little, and after a
+  rejected trial; a trial rejected on a secant Jacobian leaves the damping as it was
+  (the model, not the step's length, is suspect). The solve only ends (the test below)
+  on an exact Jacobian. With `broyden=False` every accepted point gets its exact
+  Jacobian, once.
 - **Marquardt's scaling.** The damped system is (J^T J + lambda D) delta = -J^T r with
   D = diag(J^T J) (its running maximum, Moré 1978), so the damping is relative to each
   variable's curvature whatever its units; lambda starts at `tau` and follows Nielsen's
@@ -26,8 +39,10 @@ NaN or infinite derivative) or a non-finite start ends the solve with
 `optimistix.RESULTS.nonfinite`.
 
 Shapes: y is any pytree of float arrays (raveled to k scalars), r any pytree of arrays
-(raveled to n). The state keeps the (n,) residuals, the (n, k) Jacobian and the
-linearisation at the accepted point.
+(raveled to n). The state keeps the (n,) residuals, the (n, k) Jacobian (exact or
+secant) and the linearisation at the accepted point; `tangents` says how many Jacobian
+columns the last step computed (k or 0), `step_exact` whether its step was taken on an
+exact Jacobian, `accepted` whether its trial was accepted.
 """
 
 from __future__ import annotations
@@ -51,14 +66,17 @@ class _State(eqx.Module):
     y_eval: Any  # the last trial point (y's structure)
     residual: jax.Array  # (n,) residuals at the accepted y
     lin: lx.FunctionLinearOperator  # the linearisation of r at the accepted y
-    jac: jax.Array  # (n, k) the Jacobian at the accepted y, when `fresh`
-    fresh: jax.Array  # () bool: `jac` belongs to the accepted y
+    jac: jax.Array  # (n, k) the Jacobian (exact or secant-updated) at the accepted y
+    exact: jax.Array  # () bool: `jac` is the exact Jacobian at the accepted y
+    refresh: jax.Array  # () bool: the next step computes the exact Jacobian first
     diag: jax.Array  # (k,) running maximum of diag(J^T J): Marquardt's D
     damping: jax.Array  # () lambda
     nu: jax.Array  # () Nielsen's growth factor for the next rejection
     aux: Any
     trial_loss: jax.Array  # () |r(y_eval)|^2 of the last trial (inf before any)
     tangents: jax.Array  # () int32: tangents (Jacobian columns) computed by the last step
+    step_exact: jax.Array  # () bool: the last step was taken on an exact Jacobian
+    accepted: jax.Array  # () bool: the last trial was accepted
     terminate: jax.Array  # () bool
     result: optx.RESULTS
 
@@ -100,11 +118,14 @@ def _select(pred, a, b):
 
 
 class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
-    """Levenberg-Marquardt with Marquardt's scaling and one Jacobian per accepted point
-    (see the module docstring). `rtol`, `atol`, `norm`: the termination test, as
-    optimistix's solvers; `tau`: the first damping, relative to each variable's
-    curvature; `accept`: the smallest ratio of actual to predicted reduction accepted;
-    `shrink`: the smallest factor by which one accepted step divides the damping."""
+    """Levenberg-Marquardt with Marquardt's scaling, Jacobians computed only when needed
+    and, optionally, Broyden's secant updates (see the module docstring). `rtol`, `atol`,
+    `norm`: the termination test, as optimistix's solvers; `tau`: the first damping,
+    relative to each variable's curvature; `accept`: the smallest ratio of actual to
+    predicted reduction accepted; `shrink`: the smallest factor by which one accepted
+    step divides the damping; `broyden`: secant updates in place of exact Jacobians
+    after well-predicted steps (`secant_rho`: the smallest rho, `secant_gain`: the
+    smallest relative reduction of the loss, for the next Jacobian to be a secant one)."""
 
     rtol: float
     atol: float
@@ -112,6 +133,9 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
     tau: float = 0.1
     accept: float = 1e-4
     shrink: float = 1.0 / 3.0
+    broyden: bool = False
+    secant_rho: float = 0.25
+    secant_gain: float = 0.01
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> _State:
         del options, f_struct, tags
@@ -125,13 +149,16 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
             residual=jnp.zeros((n,), r_struct.dtype),
             lin=lin,
             jac=jnp.zeros((n, k), r_struct.dtype),
-            fresh=jnp.array(True),
+            exact=jnp.array(False),
+            refresh=jnp.array(True),
             diag=jnp.zeros((k,), dt),
             damping=jnp.asarray(self.tau, dt),
             nu=jnp.asarray(2.0, dt),
             aux=_zeros_like(aux_struct),
             trial_loss=jnp.asarray(jnp.inf, r_struct.dtype),
             tangents=jnp.array(0, jnp.int32),
+            step_exact=jnp.array(False),
+            accepted=jnp.array(False),
             terminate=jnp.array(False),
             result=optx.RESULTS.successful,
         )
@@ -146,12 +173,14 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
                 f"{state.jac.shape}, got {residual.shape} and {jacobian.shape}"
             )
         return eqx.tree_at(
-            lambda s: (s.first_step, s.residual, s.jac, s.diag, s.trial_loss),
+            lambda s: (s.first_step, s.residual, s.jac, s.exact, s.refresh, s.diag, s.trial_loss),
             state,
             (
                 jnp.array(False),
                 residual.astype(state.residual.dtype),
                 jacobian.astype(state.jac.dtype),
+                jnp.array(True),
+                jnp.array(False),
                 jnp.sum(jacobian**2, axis=0).astype(state.diag.dtype),
                 jnp.sum(residual**2).astype(state.trial_loss.dtype),
             ),
@@ -161,10 +190,11 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         del options, tags
         x, unravel = ravel_pytree(y)
         k = x.size
-        # The Jacobian of the accepted point: its k tangents, once (after its acceptance).
-        need = ~state.fresh & ~state.first_step
+        # The exact Jacobian of the accepted point, when asked for: its k tangents.
+        need = state.refresh & ~state.first_step
         jac = jax.lax.cond(need, lambda: state.lin.as_matrix(), lambda: state.jac)
-        diag = jnp.where(need, jnp.maximum(state.diag, jnp.sum(jac**2, axis=0)), state.diag)
+        exact = state.exact | need
+        diag = jnp.maximum(state.diag, jnp.sum(jac**2, axis=0))
         # Marquardt's step, by QR of the column-scaled system [J / s; sqrt(lambda) I]
         # (s = sqrt(D); zero columns keep s = 1, so the system stays regular).
         s = jnp.sqrt(jnp.where(diag > 0, diag, 1.0))
@@ -202,27 +232,45 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         damping = jnp.where(accept, damping, state.damping * state.nu)
         damping = jnp.clip(damping, _DAMPING_MIN, _DAMPING_MAX)
         nu = jnp.where(accept, 2.0, jnp.minimum(2.0 * state.nu, _DAMPING_MAX))
+        # A trial rejected on a secant Jacobian blames the model, not the step's length:
+        # the damping stays, and the next step recomputes the Jacobian and tries again.
+        blame_model = ~accept & ~exact
+        damping = jnp.where(blame_model, state.damping, damping)
+        nu = jnp.where(blame_model, state.nu, nu)
         # Termination: optimistix's Cauchy test (y and r both move by less than the
         # tolerances), on an accepted step after the first.
         moved = jnp.abs(x_eval - x)  # delta as it is represented: 0 for `same`
         y_small = self.norm(moved / (self.atol + self.rtol * jnp.abs(x))) < 1
         f_diff = jnp.abs(r_eval - state.residual)
         f_small = self.norm(f_diff / (self.atol + self.rtol * jnp.abs(state.residual))) < 1
-        done = accept & ~state.first_step & y_small & f_small
+        small = accept & ~state.first_step & y_small & f_small
+        done = small & exact  # a secant Jacobian is checked before the solve ends on it
+        # The Jacobian at the new point: Broyden's update of `jac` (exact along delta,
+        # unchanged across it, in the metric D so that it is unit-free) when the model
+        # predicted this step well; else its k tangents at the next step.
+        dr = r_eval - state.residual - jac @ delta
+        w = s**2 * delta
+        secant = jac + jnp.outer(dr, w) / jnp.where(delta @ w > 0, delta @ w, 1.0)
+        gained = loss - trial_loss > self.secant_gain * loss
+        trusted = accept & ~state.first_step & ~same & (rho > self.secant_rho) & gained
+        use_secant = self.broyden & trusted & ~small
         y_new = unravel(jnp.where(accept, x_eval, x))
         new = _State(
             first_step=jnp.array(False),
             y_eval=unravel(x_eval),
             residual=jnp.where(accept, r_eval, state.residual),
             lin=_select(accept, lin_eval, state.lin),
-            jac=jac,
-            fresh=~accept,
+            jac=jnp.where(use_secant, secant, jac),
+            exact=exact & ~accept,
+            refresh=jnp.where(accept, ~use_secant, ~exact),
             diag=diag,
             damping=damping.astype(state.damping.dtype),
             nu=nu.astype(state.nu.dtype),
             aux=_select(accept, aux_eval, state.aux),
             trial_loss=trial_loss,
             tangents=jnp.where(need, k, 0).astype(jnp.int32),
+            step_exact=exact & ~state.first_step,
+            accepted=accept,
             terminate=done | broken,
             result=optx.RESULTS.where(broken, optx.RESULTS.nonfinite, optx.RESULTS.successful),
         )

@@ -59,13 +59,22 @@ def test_cel_round_trip_recovers_thickness_levels_light_and_ambient(monkeypatch)
         solves.append((label.split(",")[0], tuple(size), coarse))
         return solve_level(self, z0, tf, size, label, coarse=coarse, start=start)
 
+    scan, scans = _fit._Session.scan, []
+
+    def scan_spy(self, z, tf, name, values, size=None):
+        scans.append((name, None if size is None else tuple(size), len(values)))
+        return scan(self, z, tf, name, values, size)
+
     monkeypatch.setattr(_fit._Session, "_solve_level", spy)
+    monkeypatch.setattr(_fit._Session, "scan", scan_spy)
     out = cel.round_trip(size=48, supersample=2)
     res, err = out["result"], out["errors"]
     # The relaxed solve runs on the coarse levels only (12², 24²), each ending early;
-    # then the integers are scanned and the solve with them fixed runs at full size.
+    # then the integers are scanned on the last of them (every candidate in [1, 32]),
+    # the solve with them fixed runs at full size, and a rescan there checks them.
     relaxed = [("relaxed integers", (n, n), True) for n in (12, 24)]
     assert solves[:3] == [*relaxed, ("integers fixed", (48, 48), False)], solves
+    assert scans[:2] == [("levels", (24, 24), 32), ("levels", None, 32)], scans
     assert res.success, res.status
     assert isinstance(res.params["levels"], int)
     assert err["levels"] == 0, res.params

@@ -67,20 +67,21 @@ def test_pytree_variables_and_residuals():
     np.testing.assert_allclose(sol.value["y"], [1.0, -2.0], atol=1e-5)
 
 
-def test_iterates_do_not_depend_on_the_units_of_the_variables():
+@pytest.mark.parametrize("broyden", [False, True])
+def test_iterates_do_not_depend_on_the_units_of_the_variables(broyden):
     """Marquardt's scaling: the damping is relative to each variable's curvature, so a
     variable measured in units 1000x smaller takes the same steps (in its own units).
     With a damping of lambda times the identity instead, the scaled variable's steps
-    would be damped a million times more."""
+    would be damped a million times more. Broyden's update, in the metric D, keeps it."""
     units = jnp.array([1.0, 1e-3, 1.0])
-    solver = LevenbergMarquardt(rtol=0.0, atol=0.0)
+    solver = LevenbergMarquardt(rtol=0.0, atol=0.0, broyden=broyden)
     y0 = jnp.array([1.0, -0.5, 0.0])
-    a, _ = run_by_hand(solver, residuals, y0, 8)
-    b, _ = run_by_hand(solver, lambda q, args: residuals(q * units, args), y0 / units, 8)
+    a, _ = run_by_hand(solver, residuals, y0, 10)
+    b, _ = run_by_hand(solver, lambda q, args: residuals(q * units, args), y0 / units, 10)
     la = [float(jnp.sum(s.residual**2)) for s in a]
     lb = [float(jnp.sum(s.residual**2)) for s in b]
     np.testing.assert_allclose(lb[:6], la[:6], rtol=1e-3)  # beyond: float32 round-off
-    assert la[5] < 1e-6 * la[0]
+    assert la[-1] < 1e-6 * la[0]
 
 
 def test_each_jacobian_is_computed_once_and_rejected_trials_cost_one_evaluation():
@@ -90,7 +91,7 @@ def test_each_jacobian_is_computed_once_and_rejected_trials_cost_one_evaluation(
     solver = LevenbergMarquardt(rtol=1e-8, atol=1e-10, tau=1e-6)
     y = jnp.array([0.3, 0.8, -1.0])
     states, ys = run_by_hand(solver, residuals, y, 40)
-    accepted = [not bool(s.fresh) for s in states]  # fresh: the Jacobian is still current
+    accepted = [bool(s.accepted) for s in states]
     tangents = [int(s.tangents) for s in states]
     assert not all(accepted[1:]), "this start was meant to give rejected trials"
     assert tangents[0] == 0  # the first step evaluates the start only
@@ -126,7 +127,7 @@ def test_a_trial_out_of_the_domain_is_rejected_and_the_solve_recovers():
 
     solver = LevenbergMarquardt(rtol=1e-6, atol=1e-9, tau=1e-6)
     states, ys = run_by_hand(solver, fn, jnp.array([2.0, 1.0]), 60)
-    assert not np.isfinite(float(states[1].trial_loss)) and bool(states[1].fresh)
+    assert not np.isfinite(float(states[1].trial_loss)) and not bool(states[1].accepted)
     assert states[-1].result == optx.RESULTS.successful and bool(states[-1].terminate)
     np.testing.assert_allclose(ys[-1][0], 0.54, rtol=1e-4)
 
@@ -157,8 +158,70 @@ def test_damping_follows_nielsens_rule():
     solver = LevenbergMarquardt(rtol=1e-6, atol=1e-9, tau=1e-6)
     fn = lambda p, args: (jnp.arctan(1e3 * (p - 1.0)), None)  # noqa: E731
     states, _ = run_by_hand(solver, fn, jnp.array([1.01]), 6)
-    rejected = [i for i in range(1, 4) if bool(states[i].fresh)]
-    assert rejected == [1, 2, 3], [bool(s.fresh) for s in states]
+    rejected = [i for i in range(1, 4) if not bool(states[i].accepted)]
+    assert rejected == [1, 2, 3], [bool(s.accepted) for s in states]
     np.testing.assert_allclose(
         [float(states[i].damping) for i in (1, 2, 3)], [2e-6, 8e-6, 6.4e-5], rtol=1e-4
     )
+
+
+def test_broyden_steps_cost_one_evaluation_and_meet_the_secant_condition():
+    """broyden=True: after a well-predicted accepted step delta the next Jacobian is a
+    secant one, computed without tangents: J_new delta = r_new - r_old exactly, J_new u =
+    J_old u for every u with u^T D delta = 0, and the solve still reaches the answer
+    with fewer evaluations (trials plus tangents) than with exact Jacobians."""
+    y0 = jnp.array([1.0, -0.5, 0.0])
+    exact, _ = run_by_hand(LevenbergMarquardt(rtol=1e-6, atol=1e-9), residuals, y0, 60)
+    secant, ys = run_by_hand(
+        LevenbergMarquardt(rtol=1e-6, atol=1e-9, broyden=True), residuals, y0, 60
+    )
+    cost = lambda states: sum(1 + int(s.tangents) for s in states)  # noqa: E731
+    np.testing.assert_allclose(ys[-1], TRUE, rtol=1e-4)
+    assert bool(secant[-1].terminate) and secant[-1].result == optx.RESULTS.successful
+    assert cost(secant) < cost(exact), (cost(secant), cost(exact))
+    checked = 0
+    for i in range(1, len(secant)):
+        before, after = secant[i - 1], secant[i]
+        if not bool(after.accepted) or bool(after.refresh):
+            continue  # the next Jacobian is the exact one, not a secant one
+        # Step i started from ys[i - 1] with j_old (the kept Jacobian, or the exact one
+        # when it computed tangents) and stores j_new, its secant update, for ys[i].
+        j_old = before.jac if int(after.tangents) == 0 else jacobian(ys[i - 1])
+        j_new, delta = after.jac, ys[i] - ys[i - 1]
+        np.testing.assert_allclose(
+            j_new @ delta, after.residual - before.residual, rtol=1e-3, atol=1e-6
+        )
+        d = jnp.where(after.diag > 0, after.diag, 1.0)
+        u = jnp.cross(d * delta, jnp.array([0.3, -0.2, 1.0]))  # u^T D delta = 0
+        np.testing.assert_allclose(j_new @ u, j_old @ u, rtol=1e-3, atol=1e-5)
+        if i + 1 < len(secant):  # the next step uses it as it is: no tangents
+            assert int(secant[i + 1].tangents) == 0 and not bool(secant[i + 1].step_exact)
+        checked += 1
+    assert checked >= 2, "no secant steps were taken"
+
+
+def test_a_trial_rejected_on_a_secant_jacobian_renews_it_and_keeps_the_damping():
+    """A secant Jacobian is only trusted until it fails: the step after a rejection on
+    it computes the exact Jacobian (k tangents) at the same damping; a rejection on an
+    exact Jacobian grows the damping as Nielsen's rule does. The solve ends on an exact
+    Jacobian."""
+    solver = LevenbergMarquardt(rtol=1e-6, atol=1e-9, tau=1e-6, broyden=True)
+    states, ys = run_by_hand(solver, residuals, jnp.array([3.0, -0.2, -1.0]), 80)
+    on_secant = [
+        i
+        for i in range(1, len(states) - 1)
+        if not bool(states[i].accepted) and not bool(states[i].step_exact)
+    ]
+    on_exact = [
+        i
+        for i in range(1, len(states) - 1)
+        if not bool(states[i].accepted) and bool(states[i].step_exact)
+    ]
+    assert on_secant and on_exact, "this start was meant to reject trials of both kinds"
+    for i in on_secant:
+        assert int(states[i + 1].tangents) == 3 and bool(states[i + 1].step_exact)
+        assert float(states[i].damping) == float(states[i - 1].damping)
+    for i in on_exact:
+        assert float(states[i].damping) > float(states[i - 1].damping)
+    assert bool(states[-1].terminate) and bool(states[-1].step_exact)
+    np.testing.assert_allclose(ys[-1], TRUE, rtol=1e-4)
