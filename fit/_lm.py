@@ -11,16 +11,17 @@ under `optimistix.least_squares` (or stepped by hand with `init`, `step`, `termi
   (optimistix's solver re-materialises the Jacobian of its accepted point in every step.)
 - **Broyden's secant update** (`broyden=True`; after Transtrum & Sethna, "Improvements to
   the Levenberg-Marquardt algorithm for nonlinear least-squares minimization", 2012):
-  after an accepted step delta whose reduction the model predicted well (rho >
-  `secant_rho`) and that lowered the loss by more than `secant_gain` (relative), the
-  next Jacobian is J + (r_new - r - J delta) (D delta)^T / (delta^T D delta): exact
-  along delta, unchanged across it, and, in the metric D, independent of the units of
-  y. That step then costs one evaluation, not 1 + k. The exact Jacobian is computed
-  again after a step the model predicted badly or that gained little, and after a
-  rejected trial; a trial rejected on a secant Jacobian leaves the damping as it was
-  (the model, not the step's length, is suspect). The solve only ends (the test below)
-  on an exact Jacobian. With `broyden=False` every accepted point gets its exact
-  Jacobian, once.
+  after an accepted step delta whose actual reduction is at least `secant_rho` of the
+  predicted one (rho > `secant_rho`; a larger gain than predicted counts as good) and
+  that lowered the loss by more than `secant_gain` (relative), the next Jacobian is
+  J + (r_new - r - J delta) (D delta)^T / (delta^T D delta): exact along delta,
+  unchanged across it, and, in the metric D, independent of the units of y. That step
+  then costs one evaluation, not 1 + k. The exact Jacobian is computed again after an
+  accepted step that does not qualify, and after a trial rejected on a secant Jacobian,
+  which leaves the damping as it was (the model, not the step's length, is suspect; a
+  trial rejected on an exact Jacobian grows the damping and keeps the Jacobian). D is
+  updated from exact Jacobians only. The solve only ends (the test below) on an exact
+  Jacobian. With `broyden=False` every accepted point gets its exact Jacobian, once.
 - **Marquardt's scaling.** The damped system is (J^T J + lambda D) delta = -J^T r with
   D = diag(J^T J) (its running maximum, Moré 1978), so the damping is relative to each
   variable's curvature whatever its units; lambda starts at `tau` and follows Nielsen's
@@ -34,7 +35,8 @@ under `optimistix.least_squares` (or stepped by hand with `init`, `step`, `termi
 It ends (`terminate`) after an accepted step that moves y by no more than
 atol + rtol |y| and r by no more than atol + rtol |r| (each in `norm`, as optimistix's
 Cauchy test). A trial whose residuals are not finite (a step out of the function's
-domain) is rejected like a poor one, and the damping grows; a non-finite trial point (a
+domain) is rejected like a poor one (the damping grows, or on a secant Jacobian the
+Jacobian is renewed); a non-finite trial point (a
 NaN or infinite derivative) or a non-finite start ends the solve with
 `optimistix.RESULTS.nonfinite`.
 
@@ -66,7 +68,8 @@ class _State(eqx.Module):
     y_eval: Any  # the last trial point (y's structure)
     residual: jax.Array  # (n,) residuals at the accepted y
     lin: lx.FunctionLinearOperator  # the linearisation of r at the accepted y
-    jac: jax.Array  # (n, k) the Jacobian (exact or secant-updated) at the accepted y
+    jac: jax.Array  # (n, k) the Jacobian (exact or secant) at the accepted y; after an
+    # accepted step that asks for `refresh`, still the previous point's until then
     exact: jax.Array  # () bool: `jac` is the exact Jacobian at the accepted y
     refresh: jax.Array  # () bool: the next step computes the exact Jacobian first
     diag: jax.Array  # (k,) running maximum of diag(J^T J): Marquardt's D
@@ -194,7 +197,8 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         need = state.refresh & ~state.first_step
         jac = jax.lax.cond(need, lambda: state.lin.as_matrix(), lambda: state.jac)
         exact = state.exact | need
-        diag = jnp.maximum(state.diag, jnp.sum(jac**2, axis=0))
+        diag = jnp.where(need, jnp.maximum(state.diag, jnp.sum(jac**2, axis=0)), state.diag)
+        diag = diag.astype(state.diag.dtype)
         # Marquardt's step, by QR of the column-scaled system [J / s; sqrt(lambda) I]
         # (s = sqrt(D); zero columns keep s = 1, so the system stays regular).
         s = jnp.sqrt(jnp.where(diag > 0, diag, 1.0))
@@ -202,6 +206,7 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         q, rr = jnp.linalg.qr(aug)
         rhs = q.T @ jnp.concatenate([-state.residual, jnp.zeros((k,), jac.dtype)])
         delta = jnp.where(state.first_step, 0.0, jax.scipy.linalg.solve_triangular(rr, rhs) / s)
+        delta = delta.astype(x.dtype)  # y keeps its dtype whatever the residuals'
         # The trial: one evaluation (the forward pass of its linearisation).
         x_eval = x + delta
         r_eval, lin_eval, aux_eval = _linearise(fn, unravel(x_eval), args)
@@ -248,9 +253,10 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         # The Jacobian at the new point: Broyden's update of `jac` (exact along delta,
         # unchanged across it, in the metric D so that it is unit-free) when the model
         # predicted this step well; else its k tangents at the next step.
-        dr = r_eval - state.residual - jac @ delta
-        w = s**2 * delta
-        secant = jac + jnp.outer(dr, w) / jnp.where(delta @ w > 0, delta @ w, 1.0)
+        step = x_eval - x  # the step as represented, which r_eval belongs to
+        dr = r_eval - state.residual - jac @ step
+        w = s**2 * step
+        secant = jac + jnp.outer(dr, w) / jnp.where(step @ w > 0, step @ w, 1.0)
         gained = loss - trial_loss > self.secant_gain * loss
         trusted = accept & ~state.first_step & ~same & (rho > self.secant_rho) & gained
         use_secant = self.broyden & trusted & ~small
@@ -260,7 +266,7 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
             y_eval=unravel(x_eval),
             residual=jnp.where(accept, r_eval, state.residual),
             lin=_select(accept, lin_eval, state.lin),
-            jac=jnp.where(use_secant, secant, jac),
+            jac=jnp.where(use_secant, secant, jac).astype(state.jac.dtype),
             exact=exact & ~accept,
             refresh=jnp.where(accept, ~use_secant, ~exact),
             diag=diag,

@@ -225,3 +225,26 @@ def test_a_trial_rejected_on_a_secant_jacobian_renews_it_and_keeps_the_damping()
         assert float(states[i].damping) > float(states[i - 1].damping)
     assert bool(states[-1].terminate) and bool(states[-1].step_exact)
     np.testing.assert_allclose(ys[-1], TRUE, rtol=1e-4)
+
+
+@pytest.mark.parametrize("broyden", [False, True])
+@pytest.mark.parametrize("y_dtype, r_dtype", [("float64", "float32"), ("float32", "float64")])
+def test_variables_and_residuals_of_different_precisions(broyden, y_dtype, r_dtype):
+    """y keeps its dtype and the state its structure when r has another precision
+    (float64 variables with float32 residuals, and the reverse), under
+    `optimistix.least_squares`, whose loop requires both."""
+    with jax.enable_x64(True):
+        t = jnp.linspace(0.0, 3.0, 40, dtype=r_dtype)
+        true = jnp.asarray(TRUE, r_dtype)
+
+        def fn(p, args):
+            p = p.astype(r_dtype)
+            return p[0] * jnp.exp(p[1] * t) + p[2] - (
+                true[0] * jnp.exp(true[1] * t) + true[2]
+            ), None
+
+        y0 = jnp.array([1.0, -0.5, 0.0], y_dtype)
+        solver = LevenbergMarquardt(rtol=1e-6, atol=1e-9, broyden=broyden)
+        sol = optx.least_squares(fn, solver, y0, max_steps=100)
+        assert sol.value.dtype == jnp.dtype(y_dtype)
+        np.testing.assert_allclose(sol.value, TRUE, rtol=1e-4)
