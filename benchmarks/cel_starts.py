@@ -2,7 +2,7 @@
 
     python benchmarks/cel_starts.py [--size 128] [--seeds 0,1,2,3]
 
-The round trip of fit/cel.py (`cel.HIDDEN`, supersample 2, pyramid "auto") from random
+`cel.round_trip` (`cel.HIDDEN`, supersample 2, pyramid "auto") from random
 starts as far off as `cel.START`: the light direction turned 23 degrees about a random
 axis (and its length scaled by 1.2, which the shader ignores), thickness and ambient
 40% up or down, levels one of 2, 3, 6, 7. For each: the levels found, the final loss,
@@ -16,11 +16,7 @@ import argparse
 
 import numpy as np
 from jaxshade.fit import cel  # pyright: ignore[reportMissingImports]
-from jaxshade.fit._fit import round_trip_fit  # pyright: ignore[reportMissingImports]
 from tqdm import tqdm
-
-import jaxshade as js
-from jaxshade import effects  # pyright: ignore[reportAttributeAccessIssue]
 
 
 def random_start(seed: int) -> dict:
@@ -47,15 +43,13 @@ def main(argv=None) -> None:
     ap.add_argument("--size", type=int, default=128)
     ap.add_argument("--seeds", default="0,1,2,3")
     args = ap.parse_args(argv)
-    shader, mesh = effects.get("cel-shading"), js.meshes.icosphere(3)
     print("| seed | start levels | levels found | final loss | light error (deg) "
           "| renders to first full-size loss | renders | s |")  # fmt: skip
     print("|---|---|---|---|---|---|---|---|")
     for seed in tqdm([int(s) for s in args.seeds.split(",")], desc="starts", unit="fit"):
         start = random_start(seed)
-        res, seconds = round_trip_fit(shader, mesh, args.size, cel.HIDDEN, start,
-                                      supersample=2, bounds=cel.BOUNDS, pyramid="auto")  # fmt: skip
-        err = cel.errors(res.params)
+        out = cel.round_trip(size=args.size, start=start)
+        res, seconds, err = out["result"], out["seconds"], out["errors"]
         full = (args.size, args.size)
         rows = zip(res.render_counts, res.history_sizes, strict=True)
         first = next((n for n, at in rows if tuple(at) == full), None)

@@ -788,9 +788,12 @@ class _Session:
             self.bar.set_postfix(loss=f"{loss:.3e}")
             done, result = _solver_terminate(solver, fn, y, data, dynamic, static)
             going = bool(result == optx.RESULTS.successful)
-            gain_small = loss < prev < math.inf and prev - loss <= COARSE_RTOL * prev
-            if lm and not bool(dynamic.step_exact):  # a secant step's small gain: the
-                gain_small = False  # model may be stale; the solver renews it
+            # (A secant step's small gain may mean a stale model: the solver renews it.)
+            gain_small = (
+                loss < prev < math.inf
+                and prev - loss <= COARSE_RTOL * prev
+                and (not lm or bool(dynamic.step_exact))
+            )
             if coarse and gain_small and going:
                 return solved(True, f"coarse level done ({label})")
             if lm and not bool(done) and going:
@@ -904,7 +907,8 @@ _LM_BROYDEN = True
 """Levenberg-Marquardt takes secant (Broyden) Jacobians after well-predicted steps (see
 `fit._lm`): 1 render a step instead of 1 + k. Measured at 128² (renders to the
 side-by-side loss / total renders, exact Jacobians -> secant ones): wireframe width
-7 / 9 -> 7 / 9, with colours 21 / 51 -> 11 / 29, waves 13 / 32 -> 8 / 30."""
+7 / 9 -> 6 / 9, with colours 21 / 51 -> 12 / 29, waves 13 / 32 -> 8 / 20, cel 98 / 176
+-> 85 / 146."""
 
 
 def _insensitive(packing: Packing, jac: np.ndarray) -> list[str]:

@@ -244,7 +244,8 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         nu = jnp.where(blame_model, state.nu, nu)
         # Termination: optimistix's Cauchy test (y and r both move by less than the
         # tolerances), on an accepted step after the first.
-        moved = jnp.abs(x_eval - x)  # delta as it is represented: 0 for `same`
+        step = x_eval - x  # delta as it is represented (0 for `same`): r_eval's step
+        moved = jnp.abs(step)
         y_small = self.norm(moved / (self.atol + self.rtol * jnp.abs(x))) < 1
         f_diff = jnp.abs(r_eval - state.residual)
         f_small = self.norm(f_diff / (self.atol + self.rtol * jnp.abs(state.residual))) < 1
@@ -253,7 +254,6 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         # The Jacobian at the new point: Broyden's update of `jac` (exact along delta,
         # unchanged across it, in the metric D so that it is unit-free) when the model
         # predicted this step well; else its k tangents at the next step.
-        step = x_eval - x  # the step as represented, which r_eval belongs to
         dr = r_eval - state.residual - jac @ step
         w = s**2 * step
         secant = jac + jnp.outer(dr, w) / jnp.where(step @ w > 0, step @ w, 1.0)

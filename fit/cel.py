@@ -63,14 +63,17 @@ def round_trip(
     progress: bool = False,
     report: str | None = None,
     pyramid: int | str = "auto",
+    start: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Render the target with `HIDDEN`, fit from `START`; return {"result", "errors",
-    "seconds"} (the fit's `FitResult`, `errors(...)`, the fit's wall time)."""
+    """Render the target with `HIDDEN`, fit from `start` (default `START`); return
+    {"result", "errors", "seconds"} (the fit's `FitResult`, `errors(...)`, the fit's
+    wall time)."""
     from jaxshade import effects
 
     shader = effects.get("cel-shading")
     mesh = js.meshes.icosphere(subdivisions)
-    res, seconds = round_trip_fit(shader, mesh, size, HIDDEN, START, supersample=supersample,
+    start = START if start is None else start
+    res, seconds = round_trip_fit(shader, mesh, size, HIDDEN, start, supersample=supersample,
                                   bounds=BOUNDS, solver=solver, max_steps=max_steps,
                                   pyramid=pyramid,  # coarse to fine (~12 px): light first
                                   progress=progress, report=report)  # fmt: skip
