@@ -31,7 +31,7 @@ reflection, then the expansion or contraction it leads to) plus k + 1 when it sh
 the simplex (its first step evaluates the k + 1 starting vertices). The start check (a
 Jacobian: 1 + k, at the first pyramid level; at full size too when a column is zero
 there), the end check (1 + k, when the last solve does not know its loss at full size)
-and the integer scans (1 per candidate, padding to a multiple of 16 included) count too;
+and the integer scans (1 per candidate) count too;
 linear solves that reuse a Jacobian do not. k counts every component of z, frozen ones
 included (their tangents are computed, and are zero).
 """
@@ -66,7 +66,7 @@ SOLVERS = ("levenberg-marquardt", "bfgs", "nelder-mead")
 _RENDER_KWARGS = ("textures", "time", "transform", "culling", "antialias")
 _TAGS: frozenset = frozenset()
 _MAX_CANDIDATES = 64  # above this many, an integer is scanned coarse to fine
-_SCAN_CHUNK = 16  # integer candidates per compiled scan call (the last chunk is padded)
+_WINDOW = 2  # the local integer search: the rounded relaxed value +- this, widened by it
 
 
 @dataclass
@@ -276,16 +276,12 @@ def _jacobian(problem: _Problem, z, data):
 
 
 @eqx.filter_jit
-def _scan_losses(problem: _Problem, z, data, start: int, stop: int, values):
-    """Loss (m,) with z's components start:stop frozen at each of `values` (m,): one
-    compiled `lax.map` (sequential: on a CPU, vmapping the rasterizer costs more to
-    compile than the scan saves)."""
-    sl = slice(start, stop)
-
-    def one(v):
-        return problem.loss(z, eqx.tree_at(lambda d: d.tf, data, data.tf.freeze(sl, v)))
-
-    return jax.lax.map(one, values)
+def _scan_loss(problem: _Problem, z, data, start: int, stop: int, value):
+    """The loss () with z's components start:stop frozen at `value` (): one render.
+    (One compiled call per candidate: batching candidates with `lax.map` measured no
+    faster on this CPU, and vmapping the rasterizer costs more to compile than it saves.)"""
+    tf = data.tf.freeze(slice(start, stop), value)
+    return problem.loss(z, eqx.tree_at(lambda d: d.tf, data, tf))
 
 
 @eqx.filter_jit
@@ -690,21 +686,16 @@ class _Session:
         return _Start(np.asarray(z), size, float(np.sum(np.square(r, dtype=np.float64))), r, jac)
 
     def scan(self, z, tf, name: str, values: np.ndarray, size=None) -> np.ndarray:
-        """Loss at pyramid level `size` (full size: None) for each value of the integer
-        `name`, z otherwise as is: chunks of `_SCAN_CHUNK` candidates (the last padded),
-        one render each."""
+        """Loss (m,) at pyramid level `size` (full size: None) for each of the m `values`
+        of the integer `name`, z otherwise as is: one render each."""
         sl = self.packing.slices()[name]
-        problem = self.problem()
+        problem, zz = self.problem(), jnp.asarray(z)
         data = self.data(self.full if size is None else tuple(size), tf)
-        out = []
-        for i in range(0, len(values), _SCAN_CHUNK):
-            chunk = values[i : i + _SCAN_CHUNK]
-            padded = np.concatenate([chunk, np.full(_SCAN_CHUNK - len(chunk), chunk[-1])])
-            vals = jnp.asarray(padded, jnp.float32)
-            losses = _scan_losses(problem, jnp.asarray(z), data, sl.start, sl.stop, vals)
-            out.append(np.asarray(losses)[: len(chunk)])
-            self.renders += _SCAN_CHUNK
-        return np.concatenate(out)
+        out = np.empty(len(values))
+        for i, v in enumerate(values):
+            out[i] = float(_scan_loss(problem, zz, data, sl.start, sl.stop, jnp.float32(v)))
+            self.renders += 1
+        return out
 
     def solve(
         self, z, tf, sizes, label: str, rough: bool = False, start: _Start | None = None
@@ -827,20 +818,40 @@ def _candidates(lo: float, hi: float) -> np.ndarray:
     return np.arange(math.ceil(lo), math.floor(hi) + 1, dtype=np.float64)
 
 
-def _search_integer(sess: _Session, z, tf, name, lo, hi, size=None) -> float:
-    """The best integer value of `name` in [lo, hi] at z: every candidate, or coarse to
-    fine (64 spread candidates, then the neighbourhood of the best) when there are more."""
+def _search_integer(sess: _Session, z, tf, name, lo, hi, size=None, near=None) -> float:
+    """The best integer value of `name` in [lo, hi] at z. Global (`near` None): every
+    candidate, or coarse to fine (64 spread candidates, then the neighbourhood of the
+    best) when there are more; ties: the smallest. Local (`near`, a value in [lo, hi]):
+    the candidates within `_WINDOW` of `near` rounded (c), the window then widened by
+    `_WINDOW` towards the best while the best lies on its edge (inside the bounds);
+    ties: the nearest to c, then the smallest. Each candidate is rendered once."""
+    losses: dict[float, float] = {}
     cand = _candidates(lo, hi)
-    if len(cand) > _MAX_CANDIDATES:
-        stride = math.ceil(len(cand) / _MAX_CANDIDATES)
-        coarse = cand[::stride]
-        best = coarse[int(np.argmin(_finite(sess.scan(z, tf, name, coarse, size))))]
-        cand = cand[(cand >= best - stride) & (cand <= best + stride)]
-    losses = _finite(sess.scan(z, tf, name, cand, size))
-    best = int(np.argmin(losses))
+    first, last = cand[0], cand[-1]
+    c = first if near is None else float(np.clip(np.round(near), first, last))
+
+    def score(values: np.ndarray) -> float:
+        new = np.array([v for v in values if v not in losses])
+        scored = _finite(sess.scan(z, tf, name, new, size))
+        losses.update(zip(new.tolist(), scored.tolist(), strict=True))
+        far = (lambda v: abs(v - c)) if near is not None else (lambda v: 0.0)
+        return min(sorted(losses), key=lambda v: (losses[v], far(v)))
+
+    if near is not None:
+        a, b = max(first, c - _WINDOW), min(last, c + _WINDOW)
+        best = score(cand[(cand >= a) & (cand <= b)])
+        while (best == a and a > first) or (best == b and b < last):
+            a, b = (max(first, a - _WINDOW), b) if best == a else (a, min(last, b + _WINDOW))
+            best = score(cand[(cand >= a) & (cand <= b)])
+    else:
+        if len(cand) > _MAX_CANDIDATES:
+            stride = math.ceil(len(cand) / _MAX_CANDIDATES)
+            best = score(cand[::stride])
+            cand = cand[(cand >= best - stride) & (cand <= best + stride)]
+        best = score(cand)
     if math.isfinite(losses[best]):  # a point of the fit: in the history
-        sess.log(float(losses[best]), size)
-    return float(cand[best])
+        sess.log(losses[best], size)
+    return best
 
 
 def _finite(x: np.ndarray) -> np.ndarray:
@@ -857,8 +868,10 @@ def _integer_phase(sess: _Session, z, tf, ints, bnds, sizes, start: _Start | Non
         return relaxed.z, tf, relaxed
     z = relaxed.z
     # Scored where the relaxed values were solved: at full size, band edges a little out
-    # of place favour finer quantisations (more, closer edges) over the right one.
-    tf = _freeze_integers(sess, z, tf, ints, bnds, rsizes[-1])
+    # of place favour finer quantisations (more, closer edges) over the right one. Near
+    # the relaxed values: this only picks the start of the next solve; the scan after it,
+    # over every candidate, is the global one.
+    tf = _freeze_integers(sess, z, tf, ints, bnds, rsizes[-1], local=True)
     solved = sess.solve(z, tf, [sess.full], "integers fixed, ")
     if solved.nonfinite:
         return solved.z, tf, solved
@@ -869,15 +882,20 @@ def _integer_phase(sess: _Session, z, tf, ints, bnds, sizes, start: _Start | Non
     return solved.z, tf, solved
 
 
-def _freeze_integers(sess: _Session, z, tf, ints, bnds, size=None) -> Transform:
-    """Scan each integer in turn at z (others frozen at their current rounding), at
-    pyramid level `size` (full size: None)."""
+def _freeze_integers(
+    sess: _Session, z, tf, ints, bnds, size=None, local: bool = False
+) -> Transform:
+    """Search each integer in turn at z (others frozen at their current rounding), at
+    pyramid level `size` (full size: None): over every candidate, or (`local`) near its
+    current value (`_search_integer`)."""
     slices = sess.packing.slices()
     current = sess.packing.from_z(jnp.asarray(z), tf)
+    near = {n: float(np.clip(np.round(np.asarray(current[n])[0]), *bnds[n])) for n in ints}
     for n in ints:  # start from the rounded relaxed values
-        tf = tf.freeze(slices[n], float(np.clip(np.round(np.asarray(current[n])[0]), *bnds[n])))
+        tf = tf.freeze(slices[n], near[n])
     for n in ints:
-        tf = tf.freeze(slices[n], _search_integer(sess, z, tf, n, *bnds[n], size=size))
+        at = near[n] if local else None
+        tf = tf.freeze(slices[n], _search_integer(sess, z, tf, n, *bnds[n], size=size, near=at))
     return tf
 
 
@@ -908,7 +926,8 @@ _LM_BROYDEN = True
 `fit._lm`): 1 render a step instead of 1 + k. Measured at 128² (renders to the
 side-by-side loss / total renders, exact Jacobians -> secant ones): wireframe width
 7 / 9 -> 6 / 9, with colours 21 / 51 -> 12 / 29, waves 13 / 32 -> 8 / 20, cel 98 / 176
--> 85 / 146."""
+-> 85 / 146 (cel with a first integer scan over every candidate; 58 / 119 with the
+local one)."""
 
 
 def _insensitive(packing: Packing, jac: np.ndarray) -> list[str]:
@@ -1000,17 +1019,22 @@ def fit(
     relaxed solution only has to bring the integers' scan near; a fractional band count
     is not an image the target can match, so solving it to the end at full size cost
     most of the 128² cel fit for a 0.6% gain); without one, at full size; (2) a
-    scan at the last level of the relaxed solve: each integer in turn is set to every
-    candidate in its bounds and the loss at the relaxed solution is scored on that
-    level's filtered images (coarse to fine beyond 64 candidates); the best is kept
-    (scored at full size instead, band edges a little out of place favour a finer
-    quantisation: from the 128² cel round trip's relaxed solution, 7 bands scored
-    0.5% better than the right 4 at full size and 2% worse on the 64² level); (3) the
-    continuous solve at full size with the integers fixed, then one more scan there, at
-    full size, and, if it moves an integer, one more solve. Cost: two scans of one
-    render per candidate (one compiled `lax.map` per 16 candidates) and up to three
-    solves. The result's integers are always integral. The search is global in the
-    integers but local in the continuous values (benchmarks/cel_starts.py).
+    local search at the last level of the relaxed solve: each integer in turn is set
+    to the candidates within 2 of its rounded relaxed value (the window widened by 2
+    towards the best while the best lies on its edge) and the loss at the relaxed
+    solution is scored on that level's filtered images; the best is kept (scored at
+    full size instead, band edges a little out of place favour a finer quantisation:
+    from the 128² cel round trip's relaxed solution, 7 bands scored 0.5% better than
+    the right 4 at full size and 2% worse on the 64² level); (3) the continuous solve
+    at full size with the integers fixed, then a scan there, at full size, of every
+    candidate in the bounds (coarse to fine beyond 64 candidates), and, if it moves an
+    integer, one more solve. The local search only picks where the full-size solve
+    starts; the last scan, at the solved values, is the global one (on 8 random cel
+    starts a first scan over every candidate chose the same band counts, at 27 more
+    renders each). Cost: one render per candidate scored (5 or more, then every one)
+    and up to three solves. The result's integers are always integral. The search is
+    global in the integers at the solved values but local in the continuous values
+    (benchmarks/cel_starts.py).
 
     **Returns:** a `FitResult`.
 

@@ -70,11 +70,17 @@ def test_cel_round_trip_recovers_thickness_levels_light_and_ambient(monkeypatch)
     out = cel.round_trip(size=48, supersample=2)
     res, err = out["result"], out["errors"]
     # The relaxed solve runs on the coarse levels only (12², 24²), each ending early;
-    # then the integers are scanned on the last of them (every candidate in [1, 32]),
-    # the solve with them fixed runs at full size, and a rescan there checks them.
+    # then the integers are searched on the last of them, near the relaxed values (a
+    # window of 5, widened while its best is on an edge), the solve with them fixed
+    # runs at full size, and a scan there of every candidate in [1, 32] checks them.
     relaxed = [("relaxed integers", (n, n), True) for n in (12, 24)]
     assert solves[:3] == [*relaxed, ("integers fixed", (48, 48), False)], solves
-    assert scans[:2] == [("levels", (24, 24), 32), ("levels", None, 32)], scans
+    local = [n for name, size, n in scans if (name, size) == ("levels", (24, 24))]
+    assert scans[: len(local) + 1] == [
+        *[("levels", (24, 24), n) for n in local],
+        ("levels", None, 32),
+    ], scans
+    assert local[0] == 5 and sum(local) < 32, scans
     assert res.success, res.status
     assert isinstance(res.params["levels"], int)
     assert err["levels"] == 0, res.params
@@ -205,6 +211,48 @@ def test_several_views_and_times_with_a_mask_and_a_pyramid():
     assert len(coarse) > 1 and coarse == list(range(len(coarse)))
     np.testing.assert_allclose(res.params["color"], hidden["color"], atol=1e-4)
     assert res.loss < 1e-9
+
+
+class _ScanTable:
+    """A stand-in for the fit's session: the loss of each integer candidate from a table,
+    every candidate scored counted."""
+
+    def __init__(self, losses: dict[int, float]):
+        self.losses, self.scored, self.logged = losses, [], []
+
+    def scan(self, z, tf, name, values, size=None):
+        self.scored += [int(v) for v in values]
+        return np.array([self.losses[int(v)] for v in values])
+
+    def log(self, loss, size=None):
+        self.logged.append(loss)
+
+
+# The 64² scan of the 128² cel round trip (losses relative to the best, hidden 4 bands):
+# a sharp minimum at 4, shallower ones at its multiples 8 and 12, then a slow rise.
+CEL_SCAN = {1: 197, 2: 30, 3: 12.8, 4: 1, 5: 4.9, 6: 3.8, 7: 4.07, 8: 2.98, 9: 4.3, 10: 4.4,
+            11: 4.7, 12: 4.5} | {v: 5 + 0.07 * (v - 13) for v in range(13, 33)}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("table", "near", "found", "scored"),
+    [
+        (CEL_SCAN, None, 4, range(1, 33)),  # global: every candidate, the true minimum
+        (CEL_SCAN, 5.0, 4, range(3, 8)),  # local: the window 3..7 holds it
+        (CEL_SCAN, 9.0, 8, range(7, 12)),  # local: the window 7..11 keeps the dip at 8
+        # Falling to the lower bound: widened from 8..12 by 2 at a time, each scored once.
+        ({v: float(v) for v in range(1, 33)}, 10.0, 1, [*range(8, 13), 6, 7, 4, 5, 2, 3, 1]),
+        ({v: -float(v) for v in range(1, 33)}, 30.0, 32, range(28, 33)),  # to the upper one
+        ({v: 1.0 for v in range(1, 33)}, 20.0, 20, range(18, 23)),  # ties: the nearest
+        ({v: 1.0 for v in range(1, 33)}, None, 1, range(1, 33)),  # ties, global: the smallest
+    ],
+)
+def test_integer_search_global_and_local(table, near, found, scored):
+    sess = _ScanTable(table)
+    best = _fit._search_integer(sess, None, None, "levels", 1.0, 32.0, None, near)  # pyright: ignore[reportArgumentType]
+    assert best == found and isinstance(best, float)
+    assert sess.scored == list(scored)
+    assert sess.logged == [table[found]]  # the chosen candidate's loss joins the history
 
 
 def test_pyramid_levels_stop_near_12_pixels():
