@@ -10,7 +10,7 @@ of a renderer without gradients would do. For each: the final loss, the renders 
 seconds to reach the loss that both reach at full size (the larger of the two final
 losses, times 1.01; coarse pyramid levels are not compared), steps and the total
 renders, counted as `FitResult.renders` does (a forward-mode Jacobian over k parameters
-counts as 1 + k renders; integer scans count every candidate).
+counts as 1 + k renders; integer searches count every candidate scored).
 """
 
 from __future__ import annotations

@@ -691,11 +691,10 @@ class _Session:
         sl = self.packing.slices()[name]
         problem, zz = self.problem(), jnp.asarray(z)
         data = self.data(self.full if size is None else tuple(size), tf)
-        out = np.empty(len(values))
-        for i, v in enumerate(values):
-            out[i] = float(_scan_loss(problem, zz, data, sl.start, sl.stop, jnp.float32(v)))
-            self.renders += 1
-        return out
+        # Dispatched one after another, read back together (a device need not wait).
+        out = [_scan_loss(problem, zz, data, sl.start, sl.stop, jnp.float32(v)) for v in values]
+        self.renders += len(out)
+        return np.array([float(x) for x in out], np.float64)
 
     def solve(
         self, z, tf, sizes, label: str, rough: bool = False, start: _Start | None = None
@@ -823,27 +822,31 @@ def _search_integer(sess: _Session, z, tf, name, lo, hi, size=None, near=None) -
     candidate, or coarse to fine (64 spread candidates, then the neighbourhood of the
     best) when there are more; ties: the smallest. Local (`near`, a value in [lo, hi]):
     the candidates within `_WINDOW` of `near` rounded (c), the window then widened by
-    `_WINDOW` towards the best while the best lies on its edge (inside the bounds);
-    ties: the nearest to c, then the smallest. Each candidate is rendered once."""
+    `_WINDOW` towards the best while the best lies on its edge (inside the bounds), and
+    searched globally once it holds more than `_MAX_CANDIDATES`; ties: the nearest to
+    c, then the smallest. No candidate is rendered twice."""
     losses: dict[float, float] = {}
     cand = _candidates(lo, hi)
     first, last = cand[0], cand[-1]
     c = first if near is None else float(np.clip(np.round(near), first, last))
 
     def score(values: np.ndarray) -> float:
+        """Render the `values` not scored yet; the best of all scored so far."""
         new = np.array([v for v in values if v not in losses])
         scored = _finite(sess.scan(z, tf, name, new, size))
         losses.update(zip(new.tolist(), scored.tolist(), strict=True))
-        far = (lambda v: abs(v - c)) if near is not None else (lambda v: 0.0)
-        return min(sorted(losses), key=lambda v: (losses[v], far(v)))
+        return min(losses, key=lambda v: (losses[v], abs(v - c), v))
 
     if near is not None:
         a, b = max(first, c - _WINDOW), min(last, c + _WINDOW)
         best = score(cand[(cand >= a) & (cand <= b)])
         while (best == a and a > first) or (best == b and b < last):
             a, b = (max(first, a - _WINDOW), b) if best == a else (a, min(last, b + _WINDOW))
+            if b - a + 1 > _MAX_CANDIDATES:
+                near = None  # a long walk: the global search costs less
+                break
             best = score(cand[(cand >= a) & (cand <= b)])
-    else:
+    if near is None:
         if len(cand) > _MAX_CANDIDATES:
             stride = math.ceil(len(cand) / _MAX_CANDIDATES)
             best = score(cand[::stride])
@@ -890,7 +893,10 @@ def _freeze_integers(
     current value (`_search_integer`)."""
     slices = sess.packing.slices()
     current = sess.packing.from_z(jnp.asarray(z), tf)
-    near = {n: float(np.clip(np.round(np.asarray(current[n])[0]), *bnds[n])) for n in ints}
+    near = {}  # the rounded current values, clipped to the integers within the bounds
+    for n in ints:
+        lo, hi = bnds[n]
+        near[n] = float(np.clip(np.round(np.asarray(current[n])[0]), math.ceil(lo), math.floor(hi)))
     for n in ints:  # start from the rounded relaxed values
         tf = tf.freeze(slices[n], near[n])
     for n in ints:
@@ -1016,12 +1022,13 @@ def fit(
     continuous value in its bounds, solved with the others (a shader's integer is a
     float uniform, and the step-like ops it feeds have surrogate derivatives): with a
     pyramid on its coarse levels only, every one ending as a coarse level does (a
-    relaxed solution only has to bring the integers' scan near; a fractional band count
+    relaxed solution only has to bring the integers' search near; a fractional band count
     is not an image the target can match, so solving it to the end at full size cost
     most of the 128² cel fit for a 0.6% gain); without one, at full size; (2) a
     local search at the last level of the relaxed solve: each integer in turn is set
     to the candidates within 2 of its rounded relaxed value (the window widened by 2
-    towards the best while the best lies on its edge) and the loss at the relaxed
+    towards the best while the best lies on its edge; past 64 candidates, searched as
+    the scan below is) and the loss at the relaxed
     solution is scored on that level's filtered images; the best is kept (scored at
     full size instead, band edges a little out of place favour a finer quantisation:
     from the 128² cel round trip's relaxed solution, 7 bands scored 0.5% better than
@@ -1029,12 +1036,12 @@ def fit(
     at full size with the integers fixed, then a scan there, at full size, of every
     candidate in the bounds (coarse to fine beyond 64 candidates), and, if it moves an
     integer, one more solve. The local search only picks where the full-size solve
-    starts; the last scan, at the solved values, is the global one (on 8 random cel
-    starts a first scan over every candidate chose the same band counts, at 27 more
-    renders each). Cost: one render per candidate scored (5 or more, then every one)
-    and up to three solves. The result's integers are always integral. The search is
-    global in the integers at the solved values but local in the continuous values
-    (benchmarks/cel_starts.py).
+    starts; the last scan, at the solved values, is the global one (from 8 random cel
+    starts, a first scan over every candidate ended at the same values, 25 to 28
+    renders later). Cost: one render per candidate scored (up to 5 at first, more if
+    the window widens; then every candidate) and up to three solves. The result's
+    integers are always integral. The search is global in the integers at the solved
+    values but local in the continuous values (benchmarks/cel_starts.py).
 
     **Returns:** a `FitResult`.
 

@@ -234,24 +234,40 @@ CEL_SCAN = {1: 197, 2: 30, 3: 12.8, 4: 1, 5: 4.9, 6: 3.8, 7: 4.07, 8: 2.98, 9: 4
             11: 4.7, 12: 4.5} | {v: 5 + 0.07 * (v - 13) for v in range(13, 33)}  # fmt: skip
 
 
+R32 = range(1, 33)
+
+
 @pytest.mark.parametrize(
-    ("table", "near", "found", "scored"),
+    ("table", "bounds", "near", "found", "scored"),
     [
-        (CEL_SCAN, None, 4, range(1, 33)),  # global: every candidate, the true minimum
-        (CEL_SCAN, 5.0, 4, range(3, 8)),  # local: the window 3..7 holds it
-        (CEL_SCAN, 9.0, 8, range(7, 12)),  # local: the window 7..11 keeps the dip at 8
+        (CEL_SCAN, (1, 32), None, 4, R32),  # global: every candidate, the true minimum
+        (CEL_SCAN, (1, 32), 5.0, 4, range(3, 8)),  # local: the window 3..7 holds it
+        (CEL_SCAN, (1, 32), 9.0, 8, range(7, 12)),  # local: the window 7..11 keeps the dip at 8
         # Falling to the lower bound: widened from 8..12 by 2 at a time, each scored once.
-        ({v: float(v) for v in range(1, 33)}, 10.0, 1, [*range(8, 13), 6, 7, 4, 5, 2, 3, 1]),
-        ({v: -float(v) for v in range(1, 33)}, 30.0, 32, range(28, 33)),  # to the upper one
-        ({v: 1.0 for v in range(1, 33)}, 20.0, 20, range(18, 23)),  # ties: the nearest
-        ({v: 1.0 for v in range(1, 33)}, None, 1, range(1, 33)),  # ties, global: the smallest
+        ({v: float(v) for v in R32}, (1, 32), 10.0, 1, [*range(8, 13), 6, 7, 4, 5, 2, 3, 1]),
+        ({v: -float(v) for v in R32}, (1, 32), 30.0, 32, range(28, 33)),  # to the upper one
+        ({v: float(v) for v in R32}, (1, 32), 1.0, 1, range(1, 4)),  # at a bound: 3 candidates
+        ({v: 1.0 for v in R32}, (1, 32), 20.0, 20, range(18, 23)),  # ties: the nearest
+        ({v: 1.0 for v in R32}, (1, 32), None, 1, R32),  # ties, global: the smallest
+        # A non-finite loss never wins; ties at equal distance: the smallest.
+        ({v: abs(v - 5.0) if v != 5 else np.nan for v in R32}, (1, 32), 5.0, 4, range(3, 8)),
+        ({1: 3.0, 2: 2.0, 3: 1.0}, (0.5, 3.7), 3.4, 3, [1, 2, 3]),  # non-integral bounds
+        # More than 64 candidates: every 4th, then the best's neighbours not yet scored.
+        ({v: abs(v - 137.0) for v in range(201)}, (0, 200), None, 137,
+         [*range(0, 201, 4), 133, 134, 135, 137, 138, 139]),
+        # A long local walk (the loss falls all the way to 1000) turns global at 64.
+        ({v: -float(v) for v in range(1, 1001)}, (1, 1000), 10.0, 1000, None),
     ],
-)
-def test_integer_search_global_and_local(table, near, found, scored):
+)  # fmt: skip
+def test_integer_search_global_and_local(table, bounds, near, found, scored):
     sess = _ScanTable(table)
-    best = _fit._search_integer(sess, None, None, "levels", 1.0, 32.0, None, near)  # pyright: ignore[reportArgumentType]
+    best = _fit._search_integer(sess, None, None, "levels", *bounds, None, near)  # pyright: ignore[reportArgumentType]
     assert best == found and isinstance(best, float)
-    assert sess.scored == list(scored)
+    assert len(set(sess.scored)) == len(sess.scored)  # no candidate rendered twice
+    if scored is not None:
+        assert sess.scored == list(scored)
+    else:
+        assert len(sess.scored) < 2 * 64 + 2 * 16, len(sess.scored)  # not 990 renders
     assert sess.logged == [table[found]]  # the chosen candidate's loss joins the history
 
 
