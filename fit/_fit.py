@@ -893,11 +893,10 @@ def _freeze_integers(
     current value (`_search_integer`)."""
     slices = sess.packing.slices()
     current = sess.packing.from_z(jnp.asarray(z), tf)
-    near = {}  # the rounded current values, clipped to the integers within the bounds
-    for n in ints:
+    near = {}
+    for n in ints:  # start from the current values rounded to the integers in the bounds
         lo, hi = bnds[n]
         near[n] = float(np.clip(np.round(np.asarray(current[n])[0]), math.ceil(lo), math.floor(hi)))
-    for n in ints:  # start from the rounded relaxed values
         tf = tf.freeze(slices[n], near[n])
     for n in ints:
         at = near[n] if local else None
@@ -1022,17 +1021,17 @@ def fit(
     continuous value in its bounds, solved with the others (a shader's integer is a
     float uniform, and the step-like ops it feeds have surrogate derivatives): with a
     pyramid on its coarse levels only, every one ending as a coarse level does (a
-    relaxed solution only has to bring the integers' search near; a fractional band count
-    is not an image the target can match, so solving it to the end at full size cost
-    most of the 128² cel fit for a 0.6% gain); without one, at full size; (2) a
+    relaxed solution only has to bring the integers' search near; a fractional band
+    count is not an image the target can match, so solving it to the end at full size
+    cost most of the 128² cel fit for a 0.6% gain); without one, at full size; (2) a
     local search at the last level of the relaxed solve: each integer in turn is set
     to the candidates within 2 of its rounded relaxed value (the window widened by 2
     towards the best while the best lies on its edge; past 64 candidates, searched as
-    the scan below is) and the loss at the relaxed
-    solution is scored on that level's filtered images; the best is kept (scored at
-    full size instead, band edges a little out of place favour a finer quantisation:
-    from the 128² cel round trip's relaxed solution, 7 bands scored 0.5% better than
-    the right 4 at full size and 2% worse on the 64² level); (3) the continuous solve
+    the scan below is) and the loss at the relaxed solution is scored on that level's
+    filtered images; the best is kept (scored at full size instead, band edges a little
+    out of place favour a finer quantisation: from the 128² cel round trip's relaxed
+    solution, 7 bands scored 0.5% better than the right 4 at full size and 2% worse on
+    the 64² level); (3) the continuous solve
     at full size with the integers fixed, then a scan there, at full size, of every
     candidate in the bounds (coarse to fine beyond 64 candidates), and, if it moves an
     integer, one more solve. The local search only picks where the full-size solve
