@@ -38,6 +38,7 @@ included (their tangents are computed, and are zero).
 
 from __future__ import annotations
 
+import inspect
 import math
 import os
 import time as _time
@@ -53,6 +54,7 @@ import optimistix as optx
 
 import jaxshade as js
 from jaxshade._compile import Program
+from jaxshade._states import antialias_mode
 
 from ._lm import LevenbergMarquardt, _State as _LMState
 from ._params import Packing, Transform, check_names, pack, resolve_bounds
@@ -90,6 +92,9 @@ class FitResult:
       at the start; they keep their start values and the solve goes on without them.
     - `start`: {name: value} of every shader parameter at the start (init over defaults).
     - `seconds`: wall time of the fit, compilation included.
+    - `forward`: the image the loss compared, `render`'s `antialias` mode: "derivative"
+      (the default: the aliased image a GPU draws, the target's kind, with silhouette
+      derivatives), "blend" (antialiased images) or "off".
     """
 
     params: dict[str, Any]
@@ -104,6 +109,7 @@ class FitResult:
     render_counts: list[int] = field(default_factory=list)
     seconds: float = 0.0
     history_sizes: list[tuple[int, int]] = field(default_factory=list)
+    forward: str = "derivative"
 
     def all_params(self) -> dict[str, Any]:
         """{name: value} of every shader parameter: the start values, then the fitted."""
@@ -113,7 +119,8 @@ class FitResult:
         vals = ", ".join(f"{k}={_fmt(v)}" for k, v in self.params.items())
         return (
             f"FitResult({vals}; loss={self.loss:.3g}, steps={self.steps}, "
-            f"renders={self.renders}, success={self.success}: {self.status})"
+            f"renders={self.renders}, success={self.success}, forward={self.forward}: "
+            f"{self.status})"
         )
 
 
@@ -196,7 +203,7 @@ class _Problem(eqx.Module):
     size: tuple[int, int] = eqx.field(static=True)
     channels: int = eqx.field(static=True)
     culling: str = eqx.field(static=True)
-    antialias: bool = eqx.field(static=True)
+    antialias: str = eqx.field(static=True)
     supersample: int = eqx.field(static=True)
 
     def params(self, z: jax.Array, data: _Data) -> dict[str, jax.Array]:
@@ -364,7 +371,14 @@ def _shrinks(dynamic) -> int:
 
 
 def _program_of(shader) -> Program:
-    prog = shader if isinstance(shader, Program) else getattr(shader, "program", None)
+    # a plain lookup, not getattr(..., None): an AttributeError raised while the shader's
+    # own methods build the graph (a typo) must reach the user as it is
+    prog = shader
+    if (
+        not isinstance(shader, Program)
+        and inspect.getattr_static(shader, "program", None) is not None
+    ):
+        prog = shader.program
     if not isinstance(prog, Program):
         raise TypeError(f"`shader` must be a jaxshade.Shader instance, got {type(shader).__name__}")
     return prog
@@ -1101,7 +1115,7 @@ def fit(
         max_steps,
         channels,
         culling,
-        bool(render_kwargs.get("antialias", True)),
+        antialias_mode(render_kwargs.get("antialias", True)),
         supersample,
         bar,
     )
@@ -1132,6 +1146,7 @@ def fit(
         render_counts=sess.render_counts,
         seconds=_time.perf_counter() - t_start,
         history_sizes=sess.history_sizes,
+        forward=sess.statics[2],
     )
     if report is not None:
         from ._report import report_image

@@ -24,6 +24,8 @@ instead of half its colour difference.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -208,6 +210,7 @@ def antialias(
     nbr: jax.Array | None = None,
     capacity: int | None = None,
     behind: jax.Array | None = None,
+    forward: str = "blend",
 ) -> jax.Array:
     """Blend colours across silhouette edges so the image is differentiable there.
 
@@ -225,10 +228,53 @@ def antialias(
       image border is blended too (against a virtual pixel outside showing `behind`), so
       geometry that leaves the image keeps its gradients; without it, such edges are not.
 
+    - `forward`: "blend" (default) returns the blended image; "exact" returns `color`
+      itself, bit for bit, whose derivatives (forward and reverse mode: a custom JVP)
+      are those of the blended image. An undifferentiated call with "exact" does none
+      of the blending work. `render` uses "exact" by default: the GPU's aliased image,
+      with silhouette gradients.
+
     **Returns:** (H, W, C) float32, equal to `color` away from silhouette edges.
     """
+    if forward not in ("blend", "exact"):
+        raise ValueError(f"`forward` must be 'blend' or 'exact', got {forward!r}")
     if tri.shape[0] == 0:
         return color
+    if forward == "exact":
+        return _exact_forward(
+            (capacity, behind is not None), color,
+            color if behind is None else jnp.broadcast_to(behind, color.shape),
+            pos, rast.tri_id, rast.depth, tri,
+            jnp.asarray(neighbours(tri) if nbr is None else nbr, jnp.int32),
+        )  # fmt: skip
+    return _blend(color, rast, pos, tri, nbr, capacity, behind)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _exact_forward(cfg, color, behind, pos, tri_id, depth, tri, nbr):
+    """`color` unchanged: the value of the exact forward (see `antialias`)."""
+    return color
+
+
+@_exact_forward.defjvp
+def _exact_forward_jvp(cfg, primals, tangents):
+    # The derivative of the blended image (the silhouette surrogate, as a step-like op's
+    # is its pixel-area average): colour steps across silhouettes weighted by coverage,
+    # plus each edge's motion times the step. The blend's primal, computed alongside, is
+    # dead code under `jit`.
+    color, behind, pos, tri_id, depth, tri, nbr = primals
+    capacity, has_behind = cfg
+    rast = Rast(tri_id, jnp.zeros(tri_id.shape + (3,), jnp.float32), depth)
+
+    def blended(c, b, p):
+        return _blend(c, rast, p, tri, nbr, capacity, b if has_behind else None)
+
+    _, dout = jax.jvp(blended, (color, behind, pos), tuple(tangents[:3]))
+    return color, dout
+
+
+def _blend(color, rast, pos, tri, nbr, capacity, behind):
+    """The blended forward of `antialias` (its arguments, validated)."""
     h, w = rast.tri_id.shape
     n_ch = color.shape[-1]
     nbr = jnp.asarray(neighbours(tri) if nbr is None else nbr)

@@ -1,4 +1,11 @@
-"""Opt-in persistent compilation cache (XLA executables kept on disk between runs)."""
+"""The persistent compilation cache (XLA executables kept on disk between runs).
+
+On by default: the first `render`, `render_passes` or `fit` of a process turns JAX's
+persistent cache on in `default_cache_dir()`, unless `JAXSHADE_NO_CACHE=1` is set or the
+program already chose a cache directory of its own (`jax_compilation_cache_dir`), which
+is then left alone. JAX's setting is process-wide, so the user's own jitted functions
+that take over `min_compile_seconds` to compile are cached there too.
+"""
 
 from __future__ import annotations
 
@@ -17,8 +24,9 @@ def default_cache_dir() -> str:
 def enable_compilation_cache(path: str | None = None, min_compile_seconds: float = 0.5) -> str:
     """Keep compiled draws on disk, so a later process skips their compilation.
 
-    A global JAX setting (`jax_compilation_cache_dir`); the `jaxshade` command line turns
-    it on (set `JAXSHADE_NO_CACHE=1` to prevent that). Returns the directory used.
+    A global JAX setting (`jax_compilation_cache_dir`); `render`, `render_passes`, `fit`
+    and the `jaxshade` command line turn it on by themselves (set `JAXSHADE_NO_CACHE=1` to
+    prevent that). Call it to choose another `path`. Returns the directory used.
     """
     import jax
 
@@ -27,3 +35,24 @@ def enable_compilation_cache(path: str | None = None, min_compile_seconds: float
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_seconds))
     return path
+
+
+_CHECKED = False
+
+
+def ensure_default_cache() -> None:
+    """Turn the persistent cache on once per process (see the module docstring)."""
+    global _CHECKED
+    if _CHECKED:
+        return
+    _CHECKED = True
+    if os.environ.get("JAXSHADE_NO_CACHE", "").strip() not in ("", "0"):
+        return
+    import jax
+
+    if getattr(jax.config, "jax_compilation_cache_dir", None):  # the program chose its own
+        return
+    try:
+        enable_compilation_cache()
+    except OSError:  # an unwritable home: run uncached rather than fail the render
+        pass

@@ -21,6 +21,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from ._cache import ensure_default_cache
 from ._camera import Camera
 from ._raster import check_size
 from ._render import (
@@ -64,7 +65,7 @@ class Pass:
     priority: float = 0.0
     transform: Any = None
     clear: Any = (0.0, 0.0, 0.0, 1.0)
-    antialias: bool = True
+    antialias: bool | str = True
     max_layers: int = 64
     max_fragments: int | None = None
     name: str | None = None
@@ -131,6 +132,7 @@ def render_passes(
 
     With `return_targets=True`, also return {target name: (colour (h, w, 4), depth (h, w))}.
     """
+    ensure_default_cache()
     w_img, h_img = check_size(size)
     ordered = order_passes(passes)
     user = dict(textures or {})
@@ -151,7 +153,7 @@ def render_passes(
         xf = jnp.eye(4) if p.transform is None else jnp.asarray(p.transform, jnp.float32)
         clear = _rgba(p.clear, f"{p.label}: `clear`")
         statics.append((prog, tsize, st, p.target, tuple(sorted(src.items()))))
-        nbr = mesh_topology(p.mesh) if st.antialias else None
+        nbr = mesh_topology(p.mesh) if st.antialias != "off" else None
         dyn.append((check_params(prog, p.params), attrs, tri, cam, tex, xf, clear, nbr))
     bg = _rgba(background, "`background`")
     screen, targets = _passes_jit(tuple(statics), (w_img, h_img), dyn, bg,

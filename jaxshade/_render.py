@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._antialias import antialias, neighbours
+from ._cache import ensure_default_cache
 from ._camera import Camera
 from ._compile import FragmentContext, Program, eval_fragment, eval_uniforms, eval_vertex
 from ._ops import canonical_name
@@ -47,15 +48,9 @@ TRACES = {"render": 0}  # incremented each time the draw is traced (tests count 
 
 
 def _program(shader) -> Program:
-    if isinstance(shader, Program):
-        return shader
-    prog = getattr(shader, "program", None)
-    if not isinstance(prog, Program):
-        raise TypeError(
-            f"`shader` must be a jaxshade.Shader instance, got {type(shader).__name__}; "
-            "instantiate the class (MyShader()) or use jaxshade.effects.get(name)"
-        )
-    return prog
+    from ._shader import program_of  # errors of the shader's own methods pass unchanged
+
+    return program_of(shader)
 
 
 def check_params(prog: Program, params: Mapping[str, Any] | None) -> dict[str, jax.Array]:
@@ -121,8 +116,40 @@ def _check_textures(needed: tuple[str, ...], textures: Mapping[str, Any] | None)
     return out
 
 
+def size_class(n: int) -> int:
+    """The padded length of `n` vertices or triangles: the smallest of 16, 24, 32, 48,
+    64, 96, ... (2^k and 1.5 x 2^k) at or above it; 0 stays 0.
+
+    Draws compile per array shape: padding to these classes makes meshes of nearby
+    sizes share one compiled draw (a folder of assets compiles a handful of times, not
+    once per asset), for at most 50% more vertex and set-up work (no pixel work)."""
+    if n <= 0:
+        return 0
+    c = 16
+    while c < n:
+        c = c * 3 // 2 if c & (c - 1) == 0 else c // 3 * 4  # 2^k -> 1.5 * 2^k -> 2^(k+1)
+    return c
+
+
+def pad_mesh(attrs: dict[str, jax.Array], tri: jax.Array):
+    """`attrs` {component: (V, k)} and `tri` (T, 3) padded to their size classes.
+
+    Padded vertices repeat the last vertex (finite values: nothing NaN reaches a
+    gradient); padded triangles are (0, 0, 0), degenerate, which the rasterizer skips, so
+    no pixel, gradient or error sees them. Triangle and vertex indices are unchanged."""
+    n_vert = next(iter(attrs.values())).shape[0]
+    n_tri = tri.shape[0]
+    pv, pt = size_class(n_vert) - n_vert, size_class(n_tri) - n_tri
+    if n_vert and pv:
+        attrs = {k: jnp.concatenate([a, jnp.repeat(a[-1:], pv, axis=0)]) for k, a in attrs.items()}
+    if n_tri and pt:
+        tri = jnp.concatenate([tri, jnp.zeros((pt, 3), tri.dtype)])
+    return attrs, tri
+
+
 def mesh_inputs(prog: Program, mesh) -> tuple[dict[str, jax.Array], jax.Array]:
-    """The vertex attributes the program reads, {component: (V, k)}, and triangles."""
+    """The vertex attributes the program reads, {component: (V', k)}, and triangles
+    (T', 3), padded to their size classes (`pad_mesh`)."""
     for attr in ("triangles", "component", "components"):
         if not hasattr(mesh, attr):
             raise TypeError(
@@ -140,14 +167,15 @@ def mesh_inputs(prog: Program, mesh) -> tuple[dict[str, jax.Array], jax.Array]:
         attrs[name] = jnp.asarray(mesh.component(name), jnp.float32)
     if not attrs:  # the vertex count must still be known
         attrs["XYZ"] = jnp.asarray(mesh.component("XYZ"), jnp.float32)
-    return attrs, jnp.asarray(mesh.triangles, jnp.int32)
+    return pad_mesh(attrs, jnp.asarray(mesh.triangles, jnp.int32))
 
 
 _TOPOLOGY: dict[tuple, Any] = {}
 
 
 def mesh_topology(mesh) -> Any:
-    """(T, 3) int32 edge neighbours of a concrete mesh (cached), None if it is traced."""
+    """(T', 3) int32 edge neighbours of a concrete mesh (cached; padded as `mesh_inputs`
+    pads the triangles, with -1), None if it is traced."""
     try:
         tri = np.asarray(mesh.triangles, np.int32)
     except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
@@ -157,7 +185,9 @@ def mesh_topology(mesh) -> Any:
     if nbr is None:
         if len(_TOPOLOGY) > 64:
             _TOPOLOGY.clear()
-        nbr = _TOPOLOGY[key] = neighbours(tri)
+        nbr = neighbours(tri)
+        pad = size_class(tri.shape[0]) - tri.shape[0]
+        nbr = _TOPOLOGY[key] = np.concatenate([nbr, np.full((pad, 3), -1, np.int32)])
     return nbr
 
 
@@ -346,9 +376,10 @@ def draw_into(d: _Draw, color: jax.Array, depth: jax.Array):
         rgba, _ = d.shade(tri_id)
         covered = (tri_id >= 0)[..., None]
         out = jnp.where(covered, d.write(rgba, color), color)
-        if st.antialias:
+        if st.antialias != "off":  # "derivative": exact image, silhouette derivatives
             rast = Rast(tri_id, jnp.zeros(tri_id.shape + (3,)), dep)
-            out = antialias(out, rast, d.clip, d.tri, nbr=d.nbr, behind=color)
+            forward = "blend" if st.antialias == "blend" else "exact"
+            out = antialias(out, rast, d.clip, d.tri, nbr=d.nbr, behind=color, forward=forward)
         new_depth = jnp.where(covered[..., 0] & st.depth_write, dep, depth)
         return out, new_depth
     if st.opaque:
@@ -554,7 +585,7 @@ def render(
     time=0.0,
     transform=None,
     culling: str | None = None,
-    antialias: bool = True,
+    antialias: bool | str = True,
 ) -> jax.Array:
     """Render `mesh` with `shader` seen by `camera` into an (H, W, 4) float32 image.
 
@@ -573,11 +604,17 @@ def render(
     - `transform`: (4, 4) local-to-world matrix of the mesh (column-vector convention);
       default identity.
     - `culling`: override the shader's culling ("back", "front", "none").
-    - `antialias`: run the analytic edge-antialiasing pass (needed for gradients at
-      silhouettes; off gives the exact aliased image).
+    - `antialias`: silhouette derivatives. True (or "derivative", the default): the image
+      is the aliased one a GPU draws, point-sampled at pixel centres, and the analytic
+      edge antialiasing shapes only its derivatives (silhouette and occlusion gradients,
+      in forward and reverse mode); a render that is not differentiated does none of
+      that work. "blend": the forward value is the antialiased image too (nvdiffrast's
+      `antialias`). False (or "off"): no silhouette derivatives. See
+      docs/differentiability.md.
 
     **Returns:** (H, W, 4) float32 RGBA, row 0 at the top.
     """
+    ensure_default_cache()
     prog = _program(shader)
     w_img, h_img = check_size(size)
     culling = getattr(shader, "culling", "back") if culling is None else culling
@@ -598,9 +635,10 @@ def render(
     if xf.shape != (4, 4):
         raise ValueError(f"`transform` must be a (4, 4) matrix, got shape {xf.shape}")
     states = make_states(culling=culling, antialias=antialias)
+    nbr = mesh_topology(mesh) if states.antialias != "off" else None
     return _render_jit(
         prog, (w_img, h_img), states, pvals, attrs, tri, camera, tex, bg,
-        jnp.asarray(time, jnp.float32), xf, mesh_topology(mesh) if antialias else None,
+        jnp.asarray(time, jnp.float32), xf, nbr,
     )  # fmt: skip
 
 
@@ -616,11 +654,12 @@ def evaluate_vertices(
     camera = Camera.look_at() if camera is None else camera
     pvals = check_params(prog, params)
     attrs, _ = mesh_inputs(prog, mesh)
+    n_real = int(np.shape(mesh.component("XYZ"))[0])
     xf = jnp.eye(4, dtype=jnp.float32) if transform is None else jnp.asarray(transform, jnp.float32)
     uni = eval_uniforms(prog, pvals, _builtins(camera, xf, (1, 1), time))
     n_vert = next(iter(attrs.values())).shape[0]
     clip, vary = vertex_stage(prog, uni, attrs, n_vert)
-    return {"position": clip, "varyings": vary}
+    return {"position": clip[:n_real], "varyings": vary[:n_real]}
 
 
 def vertex_stage(prog: Program, uni, attrs: dict, n_vert: int):

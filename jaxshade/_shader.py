@@ -18,6 +18,7 @@ also a method (`self.normalize(...)`) and every built-in input an attribute
 
 from __future__ import annotations
 
+import inspect
 from typing import TYPE_CHECKING, Any
 
 from . import _ops
@@ -47,13 +48,32 @@ class Shader:
         """Fragment stage: return the RGBA colour (float4, or float3 + alpha 1)."""
         raise NotImplementedError(f"{type(self).__name__} must define output_color()")
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        fallback = getattr(cls, "__getattr__", None)  # its own or a mixin's
+        if fallback is not None and not hasattr(fallback, "_jaxshade_guarded"):
+            cls.__getattr__ = _guard_getattr(fallback)  # type: ignore[method-assign]
+
     # ----------------------------------------------------------------------------------
     @property
     def program(self) -> Program:
-        """The compiled graph (built on first use, then cached on the instance)."""
+        """The compiled graph (built on first use, then cached on the instance).
+
+        Any exception of `output_position` / `output_color` propagates unchanged, an
+        AttributeError included (a typo such as ``self.vertex_positon``).
+        """
         prog = self.__dict__.get("_jaxshade_program")
         if prog is None:
-            prog = self.build()
+            self.__dict__.pop("_jaxshade_build_error", None)
+            try:
+                prog = self.build()
+            except AttributeError as e:
+                # Python hands an AttributeError that leaves a property to the class's
+                # `__getattr__`, which would answer in its place: leave the error where
+                # the guarded `__getattr__` (see __init_subclass__) re-raises it.
+                if hasattr(type(self), "__getattr__"):
+                    self.__dict__["_jaxshade_build_error"] = e
+                raise
             self.__dict__["_jaxshade_program"] = prog
         return prog
 
@@ -83,6 +103,45 @@ class Shader:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
+
+
+def _guard_getattr(fallback):
+    """Wrap a subclass's `__getattr__`: asked for a property (`program`, `parameters`,
+    ...) whose graph build failed with an AttributeError, it re-raises that error (left by
+    `Shader.program`) instead of answering in its place."""
+
+    def __getattr__(self, name: str) -> Any:
+        err = self.__dict__.get("_jaxshade_build_error")
+        if err is not None and isinstance(inspect.getattr_static(type(self), name, None), property):
+            raise err
+        return fallback(self, name)
+
+    __getattr__._jaxshade_guarded = True  # type: ignore[attr-defined]
+    __getattr__.__doc__ = fallback.__doc__
+    return __getattr__
+
+
+_MISSING = object()
+
+
+def program_of(shader: Any) -> Program:
+    """The `Program` of a shader (or `shader` itself if it is one).
+
+    Raises TypeError only for an object that is no shader at all; an exception raised
+    while the shader's own methods build the graph propagates as it is, traceback and all.
+    """
+    if isinstance(shader, Program):
+        return shader
+    # getattr_static: looking the attribute up must not run the (failing) graph build
+    prog = _MISSING
+    if inspect.getattr_static(shader, "program", _MISSING) is not _MISSING:
+        prog = shader.program
+    if not isinstance(prog, Program):
+        raise TypeError(
+            f"`shader` must be a jaxshade.Shader instance, got {type(shader).__name__}; "
+            "instantiate the class (MyShader()) or use jaxshade.effects.get(name)"
+        )
+    return prog
 
 
 def _check_output(v, method: str, sizes: tuple[int, ...], cls: str) -> Value:

@@ -125,6 +125,31 @@ def blend_affine(src: jax.Array, factors: tuple[str, str]):
     return a, src * _factor(s_name, src, src)
 
 
+ANTIALIAS_MODES = ("derivative", "blend", "off")
+
+
+def antialias_mode(antialias: bool | str) -> str:
+    """The silhouette-antialiasing mode of a draw, from `render`'s `antialias` argument.
+
+    - True or "derivative" (the default): the forward value is the aliased image a GPU
+      draws; the analytic edge antialiasing shapes only the derivatives (silhouette and
+      occlusion gradients), and an undifferentiated render does none of its work.
+    - "blend": the forward value is the antialiased image too (nvdiffrast's `antialias`).
+    - False or "off": no silhouette derivatives (the image is still the aliased one).
+    """
+    if not isinstance(antialias, str):
+        if antialias is None or isinstance(antialias, bool | int):
+            return "derivative" if antialias else "off"
+        raise ValueError(f"`antialias` must be a bool or a mode name, got {antialias!r}")
+    mode = antialias.strip().lower()
+    if mode not in ANTIALIAS_MODES:
+        raise ValueError(
+            f"`antialias` must be True / 'derivative' (exact image, silhouette gradients), "
+            f"'blend' (antialiased image) or False / 'off', got {antialias!r}"
+        )
+    return mode
+
+
 @dataclass(frozen=True)
 class States:
     """The static render states of one draw (hashable; part of the jit cache key)."""
@@ -134,7 +159,7 @@ class States:
     depth_write: bool = True
     culling: str = "back"
     color_mask: tuple[bool, bool, bool, bool] = (True, True, True, True)
-    antialias: bool = True
+    antialias: str = "derivative"  # one of ANTIALIAS_MODES
     max_layers: int = 64
     max_fragments: int | None = None
 
@@ -149,7 +174,7 @@ def make_states(
     depth_write: bool = True,
     culling: str = "back",
     color_mask=(True, True, True, True),
-    antialias: bool = True,
+    antialias: bool | str = True,
     max_layers: int = 64,
     max_fragments: int | None = None,
 ) -> States:
@@ -172,6 +197,6 @@ def make_states(
             f"`max_fragments` must be >= 1 (or None: 64 per pixel), got {max_fragments!r}"
         )
     return States(
-        factors, test, bool(depth_write), culling, mask, bool(antialias), int(max_layers),
+        factors, test, bool(depth_write), culling, mask, antialias_mode(antialias), int(max_layers),
         None if max_fragments is None else int(max_fragments),
     )  # fmt: skip

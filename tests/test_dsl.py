@@ -225,6 +225,99 @@ def test_error_misc_messages():
         build(basic_pos, lambda s: s.float4(s.param("k", 1.0) + s.param("k", (1.0, 2.0)).x)).program
 
 
+class _TypoShader(js.Shader):
+    def output_position(self):
+        return self.float4(self.vertex_positon, 1.0)  # user-error: attribute typo
+
+    def output_color(self):
+        return self.float4(1.0, 0.0, 0.0, 1.0)
+
+
+class _ModuleTypoShader(js.Shader):
+    def output_position(self):
+        return self.float4(self.vertex_position, 1.0)
+
+    def output_color(self):
+        return sl.float4(sl.vertex_xyz, 1.0)  # user-error: no such built-in of sl
+
+
+class _DividingShader(js.Shader):
+    def output_position(self):
+        return self.float4(self.vertex_position, 1.0 / 0)  # user-error: zero division
+
+    def output_color(self):
+        return self.float4(1.0, 0.0, 0.0, 1.0)
+
+
+class _FallbackShader(_TypoShader):
+    """A subclass with its own `__getattr__`: Python asks it when a property raises
+    AttributeError; it must not answer for the failed graph build."""
+
+    settings = {"colour": (1.0, 0.0, 0.0, 1.0)}
+
+    def __getattr__(self, name):
+        try:
+            return self.settings[name]
+        except KeyError:
+            raise AttributeError(f"no setting {name!r}") from None
+
+
+_USER_ERRORS = [
+    (_TypoShader, AttributeError, "'vertex_positon'", "attribute typo"),
+    (_ModuleTypoShader, AttributeError, "jaxshade.sl has no attribute 'vertex_xyz'", "no such"),
+    (_DividingShader, ZeroDivisionError, "division by zero", "zero division"),
+    (_FallbackShader, AttributeError, "no setting 'vertex_positon'", "attribute typo"),
+]
+_USER_ERROR_ACCESS = {
+    "render": lambda s: js.render(s, js.meshes.triangle(), size=(4, 4)),
+    "program": lambda s: s.program,
+    "parameters": lambda s: s.parameters,
+    "parameter_info": lambda s: s.parameter_info,
+    "fit": lambda s: js.fit.fit(s, js.meshes.triangle(), None, np.zeros((4, 4, 4)), []),
+}
+
+
+@pytest.mark.parametrize("access", sorted(_USER_ERROR_ACCESS))
+@pytest.mark.parametrize("cls, exc, message, marker", _USER_ERRORS, ids=lambda x: None)
+def test_errors_of_the_users_own_methods_reach_the_user_unchanged(
+    cls, exc, message, marker, access
+):
+    """An exception raised by output_position / output_color (a typo is an
+    AttributeError) is the user's own, with the user's line last in its traceback: never
+    "`shader` must be a jaxshade.Shader instance", never hidden by a `__getattr__`."""
+    import traceback
+
+    shader = cls()
+    with pytest.raises(exc) as info:
+        _USER_ERROR_ACCESS[access](shader)
+    assert type(info.value) is exc
+    assert message in str(info.value)
+    assert "must be a jaxshade.Shader" not in str(info.value)
+    frames = traceback.extract_tb(info.value.__traceback__)
+    user = line_of(f"# user-error: {marker}")
+    # the user's line is last, or followed by the `__getattr__` hook that raised
+    last = [(f.filename, f.lineno) for f in frames[-3:]]
+    assert (HERE, user) in last, (user, frames)
+    # the next access builds again and fails the same way (nothing half-cached)
+    with pytest.raises(exc, match=re.escape(message)):
+        shader.program
+
+
+def test_a_shaders_own_getattr_still_answers_other_names():
+    s = _FallbackShader()
+    with pytest.raises(AttributeError, match="no setting 'vertex_positon'"):
+        s.program
+    assert s.colour == (1.0, 0.0, 0.0, 1.0)
+    with pytest.raises(AttributeError, match="no setting 'anything'"):
+        s.anything  # noqa: B018
+
+
+def test_only_non_shaders_are_called_non_shaders():
+    for bad in (_TypoShader, "cel-shading", object(), None):
+        with pytest.raises(TypeError, match="must be a jaxshade.Shader instance"):
+            js.render(bad, js.meshes.triangle(), size=(4, 4))  # type: ignore[arg-type]
+
+
 # ---------------------------------------------------------------------------------------
 # Compiler: CSE, folding, hoisting, listing
 

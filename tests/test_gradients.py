@@ -43,9 +43,10 @@ def functional(shader, mesh, camera, size, name, fixed=None, textures=None, wts=
     wts = weights(h, w) if wts is None else wts
     _ = shader.program  # build the graph outside any trace
 
-    def f(value, s=1):
+    def f(value, s=1, antialias=True):
         params = {**(fixed or {}), name: value}
-        img = js.render(shader, mesh, camera, (w * s, h * s), params, textures, **kw)
+        img = js.render(shader, mesh, camera, (w * s, h * s), params, textures,
+                        antialias=antialias, **kw)  # fmt: skip
         if s > 1:
             img = img.reshape(h, s, w, s, 4).mean(axis=(1, 3))
         return jnp.sum(wts * img[..., :3])
@@ -80,7 +81,9 @@ def relative_error(got: np.ndarray, want: np.ndarray) -> float:
 def check_edge_gradient(f, x0, h: float):
     """Both modes at normal resolution against the 4x4-supersampled differences."""
     fwd, rev = both_modes(f, x0)
-    fd = central_differences(lambda v: f(v, SUPER), x0, h)
+    # The reference: differences of the 4x4-supersampled *blended* render, a smooth
+    # stand-in for the pixel-area average (the aliased one is a staircase at step h).
+    fd = central_differences(lambda v: f(v, SUPER, "blend"), x0, h)
     np.testing.assert_allclose(fwd, rev, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
     err = relative_error(fwd, fd)
     assert err <= EDGE_RTOL, f"analytic {fwd}, supersampled differences {fd}: error {err:.3f}"
@@ -100,7 +103,10 @@ SHADING = {"ambient": 0.15, "diffuse_color": (0.9, 0.6, 0.3, 1.0),
 def test_shading_parameters_match_finite_differences():
     # Every pixel's derivative with respect to every component of the three parameters:
     # forward mode (a (768, 8) Jacobian), reverse mode (the gradient of F), and central
-    # differences of the float32 render.
+    # differences of the float32 render. The default render's value is the aliased image
+    # and its derivative that of the blended one (the silhouette surrogate), so the
+    # differences are taken of the blended render (antialias="blend"): at 16² a fifth
+    # of the sphere's pixels are on its outline, where the two differ.
     shader = LAMBERT
     _ = shader.program  # build the graph outside any trace
     wts = weights(16, 16).reshape(-1)
@@ -111,7 +117,8 @@ def test_shading_parameters_match_finite_differences():
 
     jac = jax.jit(jax.jacfwd(pixels))(p0)
     grad = jax.jit(jax.grad(lambda p: jnp.sum(wts * pixels(p))))(p0)
-    fj = jax.jit(pixels)
+    fj = jax.jit(lambda p: js.render(shader, SPHERE, CAM, (16, 16), p, antialias="blend")
+                 [..., :3].reshape(-1))  # fmt: skip
     h = 1e-2
     for name, value in p0.items():
         jac_n = np.asarray(jac[name]).reshape(wts.shape[0], -1)
@@ -161,8 +168,8 @@ def test_2d_translation_matches_supersampled_differences(mesh_name):
     shader, mesh, n = Shift2D(), getattr(js.meshes, mesh_name)(), 16
     _ = shader.program  # build the graph outside any trace
 
-    def f(v, wts, s=1):
-        img = js.render(shader, mesh, None, (n * s, n * s), {"offset": v})
+    def f(v, wts, s=1, antialias=True):
+        img = js.render(shader, mesh, None, (n * s, n * s), {"offset": v}, antialias=antialias)
         img = img.reshape(n, s, n, s, 4).mean(axis=(1, 3)) if s > 1 else img
         return jnp.sum(wts * img[..., :3])
 
@@ -176,7 +183,7 @@ def test_2d_translation_matches_supersampled_differences(mesh_name):
     # Smooth weights: h is 2 sample spacings of the reference (2 / (16 * 4) NDC each),
     # since the quad's edges are axis-aligned and all their rows cross samples together.
     wts = weights(n, n)
-    check_edge_gradient(lambda v, s=1: f(v, wts, s), v0, h=4.0 / (n * SUPER))
+    check_edge_gradient(lambda v, s=1, aa=True: f(v, wts, s, aa), v0, h=4.0 / (n * SUPER))
 
 
 @pytest.mark.parametrize("slant", [0.0, 0.013, 0.21, 0.9])

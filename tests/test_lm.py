@@ -73,14 +73,20 @@ def test_iterates_do_not_depend_on_the_units_of_the_variables(broyden):
     variable measured in units 1000x smaller takes the same steps (in its own units).
     With a damping of lambda times the identity instead, the scaled variable's steps
     would be damped a million times more. Broyden's update, in the metric D, keeps it."""
-    units = jnp.array([1.0, 1e-3, 1.0])
-    solver = LevenbergMarquardt(rtol=0.0, atol=0.0, broyden=broyden)
-    y0 = jnp.array([1.0, -0.5, 0.0])
-    a, _ = run_by_hand(solver, residuals, y0, 10)
-    b, _ = run_by_hand(solver, lambda q, args: residuals(q * units, args), y0 / units, 10)
-    la = [float(jnp.sum(s.residual**2)) for s in a]
-    lb = [float(jnp.sum(s.residual**2)) for s in b]
-    np.testing.assert_allclose(lb[:6], la[:6], rtol=1e-3)  # beyond: float32 round-off
+    # In float64: in float32 the iterates part at the round-off floor (a residual of
+    # 1e-7 after 6 steps), which is not what this checks.
+    with jax.enable_x64(True):
+        units = jnp.array([1.0, 1e-3, 1.0], jnp.float64)
+        solver = LevenbergMarquardt(rtol=0.0, atol=0.0, broyden=broyden)
+        y0 = jnp.array([1.0, -0.5, 0.0], jnp.float64)
+        a, _ = run_by_hand(solver, residuals, y0, 10)
+        b, _ = run_by_hand(solver, lambda q, args: residuals(q * units, args), y0 / units, 10)
+        la = np.array([float(jnp.sum(s.residual**2)) for s in a])
+        lb = np.array([float(jnp.sum(s.residual**2)) for s in b])
+    assert a[-1].residual.dtype == jnp.float64
+    informative = la > 1e-20 * la[0]  # above float64 round-off of the residual
+    assert informative[:6].all(), la
+    np.testing.assert_allclose(lb[informative], la[informative], rtol=1e-6)
     assert la[-1] < 1e-6 * la[0]
 
 

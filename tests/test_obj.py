@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import codecs
+import re
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -155,3 +158,201 @@ def test_malformed_lines_report_path_and_line(tmp_path, bad_line, message):
     path = write(tmp_path, text)
     with pytest.raises(ValueError, match=rf"^{path}:6: {message}"):
         load_obj(path)
+
+
+# ---------------------------------------------------------------------------------------
+# Encodings, and files that are no OBJ: never read silently as an empty mesh
+
+BOX = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvn 0 0 1\nf 1//1 2//1 3//1 4//1\n"
+
+
+@pytest.mark.parametrize(
+    ("encoding", "bom"),
+    [
+        ("utf-8", b""),
+        ("utf-8", codecs.BOM_UTF8),
+        ("utf-16-le", codecs.BOM_UTF16_LE),
+        ("utf-16-be", codecs.BOM_UTF16_BE),
+        ("utf-32-le", codecs.BOM_UTF32_LE),
+        ("utf-32-be", codecs.BOM_UTF32_BE),
+        ("utf-16-le", b""),  # no mark: recognized by the zero high bytes of ASCII
+        ("utf-16-be", b""),
+    ],
+)
+def test_encodings_by_byte_order_mark(tmp_path, encoding, bom):
+    path = tmp_path / "box.obj"
+    path.write_bytes(bom + BOX.encode(encoding))
+    m = load_obj(path)
+    assert m.num_triangles == 2
+    np.testing.assert_array_equal(m.positions, [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
+    np.testing.assert_array_equal(m.normals, np.tile([0.0, 0.0, 1.0], (4, 1)))
+
+
+_STL_RECORD = struct.pack("<12fH", 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0)
+_GLB_JSON = b'{"asset":{"version":"2.0"}}   '  # padded to a multiple of 4
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "message"),
+    [
+        (
+            "glb",
+            b"glTF"
+            + struct.pack("<II", 2, 20 + len(_GLB_JSON))
+            + struct.pack("<I", len(_GLB_JSON))
+            + b"JSON"
+            + _GLB_JSON,
+            r"not a Wavefront OBJ file: it looks like a binary glTF \(GLB\) file; read it "
+            r"with js\.load_mesh \(the file needs the \.glb extension\)",
+        ),
+        (  # a binary STL whose header starts with "solid", as some exporters write it
+            "stl-binary",
+            b"solid exported".ljust(80, b" ") + struct.pack("<I", 2) + _STL_RECORD * 2,
+            r"it looks like a binary STL file; read it with js\.load_mesh .*\.stl",
+        ),
+        (
+            "stl-ascii",
+            b"solid tri\n facet normal 0 0 1\n  outer loop\n   vertex 0 0 0\n   vertex 1 0 0"
+            b"\n   vertex 0 1 0\n  endloop\n endfacet\nendsolid tri\n",
+            r"\(no v, vt, vn, f, o, g, usemtl or mtllib statement\): it looks like an "
+            r"ASCII STL file; read it with js\.load_mesh .*\.stl",
+        ),
+        (
+            "ply-ascii",
+            b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+            b"property float z\nelement face 1\nproperty list uchar int vertex_indices\n"
+            b"end_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",
+            r"it looks like a PLY file; read it with js\.load_mesh .*\.ply",
+        ),
+        (
+            "ply-binary",
+            b"ply\r\nformat binary_little_endian 1.0\r\nelement vertex 1\r\n"
+            b"property float x\r\nend_header\r\n" + struct.pack("<f", 1.0),
+            r"it looks like a PLY file",
+        ),
+        (
+            "off",
+            b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",
+            r"it looks like an OFF file; read it with js\.load_mesh .*\.off",
+        ),
+        (
+            "gltf-json",
+            b'{\n  "asset": {"version": "2.0"},\n  "meshes": []\n}\n',
+            r"it looks like a glTF \(JSON\) file; read it with js\.load_mesh .*\.gltf",
+        ),
+        (
+            "binary",
+            bytes(range(256)) * 4,
+            r"it looks like binary data, not text",
+        ),
+        ("empty", b"", r"it is empty \(0 bytes\); export the mesh again"),
+        (
+            "comments",
+            b"# exported by nothing\n\n   \n# the end\n",
+            r"it holds only comments and blank lines",
+        ),
+        (
+            "text",
+            b"hello world\nthis is no mesh\n",
+            r"it is text of another kind, starting 'hello world'",
+        ),
+    ],
+)
+def test_a_file_that_is_no_obj_is_refused_and_named(tmp_path, name, content, message):
+    path = tmp_path / f"{name}.obj"
+    path.write_bytes(content)
+    with pytest.raises(ValueError, match=rf"^load_obj: {re.escape(str(path))}: .*{message}"):
+        load_obj(path)
+
+
+@pytest.mark.parametrize(
+    ("text", "held"),
+    [
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\n", r"3 vertices \('v'\)"),
+        ("v 0 0 0\nv 1 0 0\nl 1 2\n", r"2 vertices \('v'\), 1 lines \('l'\)"),
+        ("o points\nv 0 0 0\np 1\np 1\n", r"1 vertices \('v'\), 2 points \('p'\)"),
+        ("mtllib scene.mtl\ng nothing\n", r"0 vertices \('v'\)"),
+    ],
+)
+def test_a_file_without_faces_is_refused(tmp_path, text, held):
+    path = write(tmp_path, text)
+    with pytest.raises(
+        ValueError,
+        match=rf"^load_obj: {re.escape(str(path))}: no faces \('f' statements\), nothing to "
+        rf"draw: the file holds {held}; load_obj reads polygons only",
+    ):
+        load_obj(path)
+
+
+# Debian's assimp-testmodels (CI installs it): each OBJ there and what load_obj gives,
+# the number of triangles (each polygon of n corners gives n - 2; the counts agree with
+# trimesh's) or the start of the ValueError's message after the path.
+ASSIMP_MODELS = Path("/usr/share/assimp/models")
+ASSIMP_OBJ = {
+    "OBJ/WusonOBJ.obj": 3732,
+    "OBJ/box.obj": 12,
+    "OBJ/box_UTF16BE.obj": 12,  # UTF-16 BE with a byte-order mark
+    "OBJ/box_longline.obj": 944,
+    "OBJ/box_mat_with_spaces.obj": 12,
+    "OBJ/box_without_lineending.obj": 12,
+    "OBJ/concave_polygon.obj": 64,
+    "OBJ/cube_mtllib_after_g.obj": 12,
+    "OBJ/cube_usemtl.obj": 12,
+    "OBJ/cube_with_vertexcolors.obj": 12,
+    "OBJ/cube_with_vertexcolors_uni.obj": 12,
+    "OBJ/empty_mat.obj": 256,
+    "OBJ/multiple_spaces.obj": 1,
+    "OBJ/number_formats.obj": ":11: bad number '3.1+e2' in 'v' statement",  # "+e" is no float
+    "OBJ/point_cloud.obj": ": no faces ('f' statements), nothing to draw: the file holds 3 ver",
+    "OBJ/regr01.obj": 2710,
+    "OBJ/regr_3429812.obj": 4,
+    "OBJ/space_in_material_name.obj": 64,
+    "OBJ/spider.obj": 1368,
+    "OBJ/testline.obj": ": no faces ('f' statements), nothing to draw: the file holds 8 verti"
+    "ces ('v'), 6 lines ('l')",
+    "OBJ/testmixed.obj": 12,
+    "OBJ/testpoints.obj": ": no faces ('f' statements), nothing to draw: the file holds 8 ver"
+    "tices ('v'), 6 points ('p')",
+    "invalid/empty.obj": ": not a Wavefront OBJ file (no v, vt, vn, f, o, g, usemtl or mtllib "
+    "statement): it is empty (0 bytes)",
+    "invalid/malformed.obj": ":23: vertex index 12 in face corner '12' is out of range: 8 def",
+    "invalid/malformed2.obj": ":23: a face needs at least 3 vertices, got 0",
+}
+
+
+def _assimp_models() -> Path:
+    if not ASSIMP_MODELS.is_dir():
+        pytest.skip(f"{ASSIMP_MODELS} is absent (apt-get install assimp-testmodels)")
+    return ASSIMP_MODELS
+
+
+def test_assimp_testmodels_are_all_listed():
+    root = _assimp_models()
+    found = {p.relative_to(root).as_posix() for p in root.rglob("*") if p.suffix.lower() == ".obj"}
+    assert found == set(ASSIMP_OBJ), (
+        sorted(found - set(ASSIMP_OBJ)),
+        sorted(set(ASSIMP_OBJ) - found),
+    )
+
+
+@pytest.mark.parametrize(("name", "expected"), list(ASSIMP_OBJ.items()))
+def test_assimp_testmodels(name, expected):
+    path = _assimp_models() / name
+    if isinstance(expected, str):
+        prefix = "" if expected.startswith(":") and expected[1:2].isdigit() else "load_obj: "
+        with pytest.raises(ValueError) as info:
+            load_obj(path)
+        assert str(info.value).startswith(f"{prefix}{path}{expected}"), str(info.value)
+        return
+    m = load_obj(path)
+    assert m.num_triangles == expected >= 1
+    assert m.positions.shape[0] >= 3 and np.isfinite(np.asarray(m.positions)).all()
+    assert np.isfinite(np.asarray(m.normals)).all()
+
+
+def test_assimp_utf16_box_equals_the_utf8_box():
+    root = _assimp_models()
+    utf16, utf8 = load_obj(root / "OBJ/box_UTF16BE.obj"), load_obj(root / "OBJ/box.obj")
+    assert utf16.num_triangles == 12
+    np.testing.assert_array_equal(utf16.positions, utf8.positions)
+    np.testing.assert_array_equal(utf16.triangles, utf8.triangles)
