@@ -24,13 +24,26 @@ from ._cache import enable_compilation_cache as enable_compilation_cache  # noqa
 from ._camera import Camera as Camera  # noqa: E402
 from ._compile import Program as Program  # noqa: E402
 from ._errors import JaxshadeError as JaxshadeError, ShaderGraphError as ShaderGraphError  # noqa: E402
+from ._glsl import (  # noqa: E402
+    GLSLExportError as GLSLExportError,
+    GLSLProgram as GLSLProgram,
+    glsl_mesh as glsl_mesh,
+    to_glsl as to_glsl,
+)
 from ._image import load_image as load_image, save_gif as save_gif, save_image as save_image  # noqa: E402
 from ._mesh import Mesh as Mesh  # noqa: E402
+from ._meshio import load_mesh as load_mesh  # noqa: E402
 from ._obj import load_obj as load_obj  # noqa: E402
 from ._passes import Pass as Pass, render_passes as render_passes  # noqa: E402
 from ._raster import Rast as Rast, barycentrics as barycentrics, rasterize as rasterize  # noqa: E402
 from ._render import evaluate_vertices as evaluate_vertices, render as render  # noqa: E402
 from ._shader import Shader as Shader  # noqa: E402
+from ._shaderfile import (  # noqa: E402
+    LoadedShader as LoadedShader,
+    ShaderFileError as ShaderFileError,
+    load_shader as load_shader,
+    save_shader as save_shader,
+)
 from ._texture import construct_mip as construct_mip, texture as texture  # noqa: E402
 from ._vertex import (  # noqa: E402
     VertexComponent as VertexComponent,
@@ -40,7 +53,7 @@ from ._vertex import (  # noqa: E402
 )
 
 
-__version__ = "0.1.0"
+__version__ = "0.1.0"  # the only place of the version: pyproject reads it (hatch)
 
 
 def __getattr__(name: str):

@@ -1,4 +1,4 @@
-"""The `jaxshade` command line: effects, render, demo, animate, fit, bench.
+"""The `jaxshade` command line: effects, render, save, demo, animate, fit, export, share, bench.
 
 Unknown effect, parameter or mesh names exit with status 2 and list the valid names.
 `jaxshade.effects` and `jaxshade.fit` are imported lazily, inside the subcommands.
@@ -67,20 +67,41 @@ def _parse_params(items: Sequence[str] | None, shader) -> dict:
 
 
 def _mesh(spec: str | None, effect):
-    from . import _obj, meshes
+    from . import _meshio, meshes
 
     if spec is None:
         return effect.prepare_mesh(effect.default_mesh())
-    if os.path.splitext(spec)[1].lower() == ".obj" or os.path.exists(spec):
+    if os.path.splitext(spec)[1].lower() in _meshio.FORMATS or os.path.exists(spec):
         if not os.path.exists(spec):
             raise UsageError(f"mesh file {spec!r} does not exist")
-        return effect.prepare_mesh(_obj.load_obj(spec))
+        try:
+            mesh = _meshio.load_mesh(spec)
+        except ImportError as e:  # a glTF/PLY/STL/OFF file without trimesh
+            raise UsageError(str(e)) from None
+        return effect.prepare_mesh(_into_view(mesh))
     name = spec.replace("-", "_")
     if name not in meshes.names():
         raise UsageError(
-            f"unknown mesh {spec!r}; valid meshes: {', '.join(meshes.names())} or a .obj path"
+            f"unknown mesh {spec!r}; valid meshes: {', '.join(meshes.names())} or a mesh "
+            f"file ({', '.join(_meshio.FORMATS)})"
         )
     return effect.prepare_mesh(meshes.get(name))
+
+
+def _into_view(mesh):
+    """A mesh file centred on its bounding box and scaled into [-1, 1]^3, as the built-in
+    meshes are, so the effects' default cameras frame it whatever its units."""
+    import numpy as np
+
+    p = np.asarray(mesh.positions, np.float64)
+    if p.size == 0:
+        return mesh
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    half = float((hi - lo).max()) / 2
+    scale = 1.0 / half if half > 0 else 1.0
+    matrix = np.diag([scale, scale, scale, 1.0])
+    matrix[:3, 3] = -scale * (lo + hi) / 2
+    return mesh.transformed(matrix)
 
 
 def _render_effect(effect, mesh, size, params, t=None):
@@ -110,11 +131,57 @@ def cmd_effects(args) -> int:
     return 0
 
 
-def cmd_render(args) -> int:
+def _is_shader_file(spec: str) -> bool:
+    return spec.endswith(".json") or os.sep in spec
+
+
+def _render_file(args) -> int:
+    """`jaxshade render FILE.jss.json`: the file's scene (or --mesh and a default camera)."""
     from ._image import save_image
+    from ._shaderfile import load_shader
+
+    if not os.path.isfile(args.effect):
+        raise UsageError(f"shader file {args.effect!r} does not exist")
+    shader = load_shader(args.effect)
+    scene = shader.scene or {}
+    size = _parse_size(args.size) if args.size else tuple(scene.get("size", (256, 256)))
+    params = _parse_params(args.param, shader)
+    mesh = None if args.mesh is None else _mesh(args.mesh, shader)
+    img = shader.render_scene(size, params=params, mesh=mesh, time=args.time)
+    save_image(img, args.output)
+    print(f"wrote {args.output} ({size[0]}x{size[1]}, {args.effect})")
+    return 0
+
+
+def cmd_save(args) -> int:
+    from . import _shaderfile, meshes
 
     effect = _get_effect(args.effect)
     size = _parse_size(args.size)
+    params = _parse_params(args.param, effect)
+    scene = None
+    if not args.no_scene:
+        mesh = _mesh(args.mesh, effect)
+        name = (args.mesh or "").replace("-", "_")
+        if name in meshes.names():  # a built-in mesh the effect draws as it is: by name
+            raw = meshes.get(name)
+            if effect.prepare_mesh(raw) is raw:
+                mesh = raw
+                _shaderfile._MESH_SPECS[raw] = {"builtin": name, "args": {}}
+        scene = _shaderfile.effect_scene(effect, size, params=params, mesh=mesh, time=args.time)
+    _shaderfile.save_shader(effect, args.output, scene=scene, name=args.effect)
+    what = "" if scene is None else f", with its {size[0]}x{size[1]} scene"
+    print(f"wrote {args.output} ({args.effect}{what})")
+    return 0
+
+
+def cmd_render(args) -> int:
+    from ._image import save_image
+
+    if _is_shader_file(args.effect):
+        return _render_file(args)
+    effect = _get_effect(args.effect)
+    size = _parse_size(args.size or "256x256")
     params = _parse_params(args.param, effect)
     mesh = _mesh(args.mesh, effect)
     img = _render_effect(effect, mesh, size, params, args.time)
@@ -198,6 +265,40 @@ def cmd_fit(args) -> int:
     return fit.cli_main(args, _get_effect, _parse_size, _parse_params, _mesh)
 
 
+def cmd_export(args) -> int:
+    """`jaxshade export EFFECT --glsl DIR`: vertex.glsl, fragment.glsl, uniforms.json."""
+    from ._glsl import to_glsl
+
+    effect = _get_effect(args.effect)
+    glsl = to_glsl(effect, dialect=args.dialect)  # GLSLExportError is a ValueError: status 2
+    os.makedirs(args.glsl, exist_ok=True)
+    for fname, text in (("vertex.glsl", glsl.vertex), ("fragment.glsl", glsl.fragment),
+                        ("uniforms.json", glsl.to_json() + "\n")):  # fmt: skip
+        with open(os.path.join(args.glsl, fname), "w") as f:
+            f.write(text)
+    print(f"wrote vertex.glsl, fragment.glsl and uniforms.json to {args.glsl} "
+          f"({args.effect}, {args.dialect})")  # fmt: skip
+    return 0
+
+
+def cmd_share(args) -> int:
+    """`jaxshade share EFFECT -o page.html`: one self-contained live WebGL2 page."""
+    from ._share import iframe_snippet, share_page, slider_count
+
+    effect = _get_effect(args.effect)
+    size = _parse_size(args.size)
+    params = _parse_params(args.param, effect)
+    page = share_page(effect, size, params=params, time=args.time, title=args.effect,
+                      controls=args.controls)  # fmt: skip
+    with open(args.output, "w") as f:
+        f.write(page)
+    frame = (size[0], size[1] + (26 * slider_count(effect) if args.controls else 0))
+    snippet = iframe_snippet(os.path.basename(args.output), frame, f"jaxshade: {args.effect}")
+    print(f"wrote {args.output} ({size[0]}x{size[1]}, {args.effect}); embed it with:")
+    print(snippet)
+    return 0
+
+
 def cmd_bench(args) -> int:
     from . import _bench
 
@@ -205,20 +306,36 @@ def cmd_bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     p = argparse.ArgumentParser(
         prog="jaxshade", description=(__doc__ or "jaxshade").splitlines()[0]
     )
+    p.add_argument("--version", action="version", version=f"jaxshade {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     sub.add_parser("effects", help="list the effects and their parameters")
 
-    r = sub.add_parser("render", help="render one effect to a PNG")
-    r.add_argument("effect")
+    r = sub.add_parser("render", help="render one effect (or a .jss.json shader file) to a PNG")
+    r.add_argument("effect", help="an effect name, or a shader file FILE.jss.json")
     r.add_argument("-o", "--output", required=True)
-    r.add_argument("--mesh", help="built-in mesh name or .obj path (default: the effect's)")
-    r.add_argument("--size", default="256x256")
+    r.add_argument(
+        "--mesh",
+        help="built-in mesh name, or a .obj/.gltf/.glb/.ply/.stl/.off file, centred and "
+        "scaled into [-1, 1]^3 (default: the effect's mesh)",
+    )
+    r.add_argument("--size", help="WxH (default 256x256, or a shader file's scene size)")
     r.add_argument("--param", action="append", metavar="NAME=VALUE")
     r.add_argument("--time", type=float, default=None, help="the time input, seconds")
+
+    s = sub.add_parser("save", help="write an effect as a shader file (FILE.jss.json)")
+    s.add_argument("effect")
+    s.add_argument("-o", "--output", required=True)
+    s.add_argument("--mesh", help="built-in mesh name or mesh file (default: the effect's)")
+    s.add_argument("--size", default="256x256", help="the scene's image size")
+    s.add_argument("--param", action="append", metavar="NAME=VALUE")
+    s.add_argument("--time", type=float, default=None, help="the scene's time, seconds")
+    s.add_argument("--no-scene", action="store_true", help="only the shaders and states")
 
     d = sub.add_parser("demo", help="render every effect, with an index.html gallery")
     d.add_argument("--out", default="jaxshade-demo")
@@ -253,6 +370,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="render N x N samples per pixel, box-filtered (smoother edge gradients)",
     )  # fmt: skip
 
+    x = sub.add_parser("export", help="export an effect's shaders as GLSL (--glsl DIR)")
+    x.add_argument("effect")
+    x.add_argument("--glsl", required=True, metavar="DIR",
+                   help="write vertex.glsl, fragment.glsl and uniforms.json here")  # fmt: skip
+    x.add_argument("--dialect", choices=("webgl2", "330"), default="webgl2",
+                   help="GLSL ES 3.00 (webgl2, default) or desktop GLSL 3.30")  # fmt: skip
+
+    sh = sub.add_parser("share", help="write one self-contained live WebGL2 page (and its iframe)")
+    sh.add_argument("effect")
+    sh.add_argument("-o", "--output", required=True)
+    sh.add_argument("--size", default="256x256")
+    sh.add_argument("--param", action="append", metavar="NAME=VALUE")
+    sh.add_argument("--time", type=float, default=None, help="start time, seconds")
+    sh.add_argument("--controls", action="store_true", help="a slider per scalar parameter")
+
     b = sub.add_parser("bench", help="jit benchmarks against OpenGL (llvmpipe)")
     b.add_argument("--quick", action="store_true", help="small sizes, under 2 minutes")
     b.add_argument("--out", help="write a JSON of the results here")
@@ -263,9 +395,12 @@ def build_parser() -> argparse.ArgumentParser:
 COMMANDS = {
     "effects": cmd_effects,
     "render": cmd_render,
+    "save": cmd_save,
     "demo": cmd_demo,
     "animate": cmd_animate,
     "fit": cmd_fit,
+    "export": cmd_export,
+    "share": cmd_share,
     "bench": cmd_bench,
 }
 

@@ -78,3 +78,42 @@ def test_demo_animates_waves_flag_and_particles():
     # `jaxshade demo` writes a GIF (through js.animate, tested above) for animated effects.
     for name in ("waves", "flag", "particles", "explosion", "fog"):
         assert getattr(effects.get(name), "animated", False), name
+
+
+def test_save_then_render_a_shader_file(tmp_path, capsys):
+    # 24 x 24 as `demo` above, whose compiled vertex-color draw these renders reuse.
+    f = tmp_path / "vc.jss.json"
+    assert main(["save", "vertex-color", "-o", str(f), "--size", "24x24"]) == 0
+    assert "with its 24x24 scene" in capsys.readouterr().out
+    from_file, from_effect = tmp_path / "a.png", tmp_path / "b.png"
+    assert main(["render", str(f), "-o", str(from_file)]) == 0  # the file's scene and size
+    assert main(["render", "vertex-color", "-o", str(from_effect), "--size", "24x24"]) == 0
+    np.testing.assert_array_equal(js.load_image(from_file), js.load_image(from_effect))
+    assert js.load_shader(f).program == effects.get("vertex-color").program
+
+
+def test_save_options_and_shader_file_errors(tmp_path, capsys):
+    import json
+
+    f = tmp_path / "cel.jss.json"
+    assert main(["save", "cel-shading", "-o", str(f), "--mesh", "icosphere", "--size", "8x8",
+                 "--param", "levels=3"]) == 0  # fmt: skip
+    scene = json.loads(f.read_text())["scene"]
+    assert scene["meshes"] == [{"builtin": "icosphere", "args": {}}]  # by name, not arrays
+    assert scene["params"] == {"levels": 3.0} and scene["size"] == [8, 8]
+    g = tmp_path / "bare.jss.json"
+    assert main(["save", "waves", "-o", str(g), "--no-scene"]) == 0
+    assert "scene" not in json.loads(g.read_text())
+    capsys.readouterr()
+    bad = tmp_path / "bad.jss.json"
+    bad.write_text(f.read_text().replace('"op": "normalize"', '"op": "normalise"', 1))
+    for args, message in [
+        (["render", str(tmp_path / "none.jss.json"), "-o", "x.png"], "does not exist"),
+        (["render", str(bad), "-o", "x.png"], "bad.jss.json: shaders[0].nodes["),
+        (["render", str(f), "-o", "x.png", "--param", "levls=2"], "unknown parameter 'levls'"),
+        (["save", "cel-shadin", "-o", str(g)], "unknown effect 'cel-shadin'"),
+    ]:
+        os.chdir(tmp_path)
+        assert main(args) == 2
+        assert message in capsys.readouterr().err
+        assert not (tmp_path / "x.png").exists()
