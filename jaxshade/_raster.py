@@ -135,45 +135,57 @@ def _setup(pieces, ok, tri_index, size, tile):
     pieces: (P, 3, 4) clip positions of the pieces; ok: (P,) bool; tri_index: (P,) int32.
     Returns a float table (P, 22), an int table (P, 4) = (tx0, ty0, ntx, tri index) and the
     number of tiles of each piece (P,) int32 (0 for pieces that draw nothing).
+    Written on (P,) vectors, one per vertex and component (structure of arrays: a (P, 3)
+    array with a small minor axis does not vectorise on the CPU; 3x faster at 40k pieces).
     """
     w_img, h_img = size
-    w = pieces[..., 3]
-    ndc = pieces[..., :3] / jnp.where(ok[:, None] & (w != 0), w, 1.0)[..., None]
-    # Window space, y down, snapped to the sub-pixel grid.
-    scale = jnp.array([0.5 * w_img, -0.5 * h_img]) * SUBPIXEL
-    offset = jnp.array([0.5 * w_img, 0.5 * h_img]) * SUBPIXEL
-    q = jnp.round(ndc[..., :2] * scale + offset) / SUBPIXEL  # (P, 3, 2)
-    z = ndc[..., 2]
-    ok = ok & jnp.all(jnp.isfinite(q), axis=(1, 2)) & jnp.all(jnp.isfinite(z), axis=1)
-    e1, e2 = q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]
-    area2 = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]  # twice the signed window-space area
-    ok = ok & (area2 != 0)
+    f32 = jnp.float32
+    # Window space, y down, snapped to the sub-pixel grid: q = (qx[i], qy[i]), vertex i.
+    qx, qy, z = [], [], []
+    for i in range(3):
+        w = pieces[:, i, 3]
+        den = jnp.where(ok & (w != 0), w, 1.0)
+        nx, ny, nz = pieces[:, i, 0] / den, pieces[:, i, 1] / den, pieces[:, i, 2] / den
+        qx.append(jnp.round(nx * f32(0.5 * w_img * SUBPIXEL) + f32(0.5 * w_img * SUBPIXEL))
+                  / SUBPIXEL)  # fmt: skip
+        qy.append(jnp.round(ny * f32(-0.5 * h_img * SUBPIXEL) + f32(0.5 * h_img * SUBPIXEL))
+                  / SUBPIXEL)  # fmt: skip
+        z.append(nz)
+        ok = ok & jnp.isfinite(qx[i]) & jnp.isfinite(qy[i]) & jnp.isfinite(nz)
+    area2 = (qx[1] - qx[0]) * (qy[2] - qy[0]) - (qy[1] - qy[0]) * (qx[2] - qx[0])
+    ok = ok & (area2 != 0)  # twice the signed window-space area
+    sgn = jnp.sign(area2)
     # Edge i runs from vertex i to i+1. Canonical direction (lexicographically smaller
     # endpoint first): two triangles sharing an edge evaluate the very same expression,
     # hence exactly opposite signs, so a shared edge is never covered twice nor cracked.
-    qa, qb = q, jnp.roll(q, -1, axis=1)
-    flip = (qb[..., 0] < qa[..., 0]) | ((qb[..., 0] == qa[..., 0]) & (qb[..., 1] < qa[..., 1]))
-    u = jnp.where(flip[..., None], qb, qa)
-    dv = jnp.where(flip[..., None], qa - qb, qb - qa)
-    s = jnp.where(flip, -1.0, 1.0) * jnp.sign(area2)[:, None]  # interior positive
-    # E = s*((py-uy)*dx - (px-ux)*dy) = A px + B py + C with A = -s dy, B = s dx.
-    a_coef, b_coef = -s * dv[..., 1], s * dv[..., 0]
-    tie = ((a_coef > 0) | ((a_coef == 0) & (b_coef > 0))).astype(jnp.float32)
-    edges = jnp.stack([u[..., 0], u[..., 1], dv[..., 0], dv[..., 1], s, tie], axis=-1)
+    cols = []
+    for i in range(3):
+        j = (i + 1) % 3
+        flip = (qx[j] < qx[i]) | ((qx[j] == qx[i]) & (qy[j] < qy[i]))
+        ux, uy = jnp.where(flip, qx[j], qx[i]), jnp.where(flip, qy[j], qy[i])
+        dx = jnp.where(flip, qx[i] - qx[j], qx[j] - qx[i])
+        dy = jnp.where(flip, qy[i] - qy[j], qy[j] - qy[i])
+        s = jnp.where(flip, -1.0, 1.0) * sgn  # interior positive
+        # E = s*((py-uy)*dx - (px-ux)*dy) = A px + B py + C with A = -s dy, B = s dx.
+        a_coef, b_coef = -s * dy, s * dx
+        tie = ((a_coef > 0) | ((a_coef == 0) & (b_coef > 0))).astype(f32)
+        cols += [ux, uy, dx, dy, s, tie]
     # Edge i is opposite vertex i+2: z = (E0 z2 + E1 z0 + E2 z1) / |area2|.
     inv_area = 1.0 / jnp.where(ok, jnp.abs(area2), 1.0)
-    ftab = jnp.concatenate(
-        [edges.reshape(-1, 18), jnp.roll(z, 1, axis=1), inv_area[:, None]], axis=1
-    )
+    ftab = jnp.stack([*cols, z[2], z[0], z[1], inv_area], axis=1)
     # Pixel-centre bounding box, clamped to the window, then in tiles.
-    lo = jnp.maximum(jnp.ceil(jnp.min(q, axis=1) - 0.5), 0.0)
-    hi = jnp.minimum(jnp.floor(jnp.max(q, axis=1) - 0.5), jnp.array([w_img - 1.0, h_img - 1.0]))
-    ok = ok & jnp.all(hi >= lo, axis=1)
-    lo_i = jnp.where(ok[:, None], lo, 0.0).astype(jnp.int32) // tile
-    hi_i = jnp.where(ok[:, None], hi, 0.0).astype(jnp.int32) // tile
-    n = hi_i - lo_i + 1
-    ntiles = jnp.where(ok, n[:, 0] * n[:, 1], 0).astype(jnp.int32)
-    itab = jnp.stack([lo_i[:, 0], lo_i[:, 1], n[:, 0], tri_index], axis=1)
+    lo_x = jnp.maximum(jnp.ceil(jnp.minimum(jnp.minimum(qx[0], qx[1]), qx[2]) - 0.5), 0.0)
+    lo_y = jnp.maximum(jnp.ceil(jnp.minimum(jnp.minimum(qy[0], qy[1]), qy[2]) - 0.5), 0.0)
+    hi_x = jnp.minimum(jnp.floor(jnp.maximum(jnp.maximum(qx[0], qx[1]), qx[2]) - 0.5),
+                       w_img - 1.0)  # fmt: skip
+    hi_y = jnp.minimum(jnp.floor(jnp.maximum(jnp.maximum(qy[0], qy[1]), qy[2]) - 0.5),
+                       h_img - 1.0)  # fmt: skip
+    ok = ok & (hi_x >= lo_x) & (hi_y >= lo_y)
+    tx0, ty0, tx1, ty1 = (jnp.where(ok, c, 0.0).astype(jnp.int32) // tile
+                          for c in (lo_x, lo_y, hi_x, hi_y))  # fmt: skip
+    ntx, nty = tx1 - tx0 + 1, ty1 - ty0 + 1
+    ntiles = jnp.where(ok, ntx * nty, 0).astype(jnp.int32)
+    itab = jnp.stack([tx0, ty0, ntx, tri_index], axis=1)
     return ftab, itab, ntiles
 
 

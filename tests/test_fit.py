@@ -512,6 +512,8 @@ def test_fit_problem_keeps_triangles_static_so_topology_is_computed_once():
 
     inside(data)
     assert isinstance(seen[0], np.ndarray)
-    np.testing.assert_array_equal(seen[0], neighbours(np.asarray(mesh.triangles)))
+    n_tri = mesh.triangles.shape[0]  # the draw pads triangles to a size class: with -1
+    np.testing.assert_array_equal(seen[0][:n_tri], neighbours(np.asarray(mesh.triangles)))
+    assert (seen[0][n_tri:] == -1).all()
     rebuilt = _fit._MeshData.of(mesh).mesh()  # a second fit of the same mesh: same static key
     assert _fit._MeshData.of(rebuilt).triangles == data.triangles

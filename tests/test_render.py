@@ -83,12 +83,23 @@ def _fd(f, x, eps):
 
 
 def test_grad_and_jacfwd_of_shading_params_match_finite_differences():
+    # The default render's derivative is that of the blended image (the silhouette
+    # surrogate; its value is the aliased one): the same tangents as antialias="blend",
+    # whose loss the differences are then taken of.
     target = render({"ambient": 0.3, "diffuse color": (0.2, 0.9, 0.4, 1.0)})
+    c0 = jnp.array([0.8, 0.3, 0.6, 1.0])
+    dc = jnp.array([0.3, -0.2, 0.5, 0.0])
+    img, d_default = jax.jvp(lambda c: render({"diffuse color": c}), (c0,), (dc,))
+    img_b, d_blend = jax.jvp(
+        lambda c: render({"diffuse color": c}, antialias="blend"), (c0,), (dc,)
+    )
+    np.testing.assert_array_equal(img, render({"diffuse color": c0}, antialias=False))
+    assert np.abs(np.asarray(img_b) - np.asarray(img)).max() > 0.1  # the blend differs...
+    np.testing.assert_allclose(d_default, d_blend, rtol=1e-6, atol=1e-7)  # ...its tangent not
 
     def loss(c):
-        return jnp.mean((render({"diffuse color": c}) - target) ** 2)
+        return jnp.mean((render({"diffuse color": c}, antialias="blend") - target) ** 2)
 
-    c0 = jnp.array([0.8, 0.3, 0.6, 1.0])
     g = jax.grad(loss)(c0)
     fd = _fd(lambda c: float(loss(jnp.asarray(c))), c0, 1e-2)
     np.testing.assert_allclose(g, fd, rtol=2e-2, atol=1e-6)
