@@ -39,7 +39,8 @@ def folder(n: int, seed: int = 0) -> dict:
         if kind == 0:
             mesh = js.meshes.uv_sphere(int(rng.integers(10, 100)), int(rng.integers(10, 100)))
         elif kind == 1:
-            mesh = js.meshes.torus(rings=int(rng.integers(10, 100)), segments=int(rng.integers(8, 60)))
+            rings, segments = int(rng.integers(10, 100)), int(rng.integers(8, 60))
+            mesh = js.meshes.torus(rings=rings, segments=segments)
         else:
             k = int(rng.integers(10, 100))
             mesh = js.meshes.plane(k, int(rng.integers(10, 100)))

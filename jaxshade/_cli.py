@@ -265,11 +265,22 @@ def cmd_fit(args) -> int:
     return fit.cli_main(args, _get_effect, _parse_size, _parse_params, _mesh)
 
 
+def _effect_or_file(spec: str):
+    """An effect by name, or the shader of a `.jss.json` file (`load_shader`)."""
+    if not _is_shader_file(spec):
+        return _get_effect(spec)
+    from ._shaderfile import load_shader
+
+    if not os.path.isfile(spec):
+        raise UsageError(f"shader file {spec!r} does not exist")
+    return load_shader(spec)
+
+
 def cmd_export(args) -> int:
-    """`jaxshade export EFFECT --glsl DIR`: vertex.glsl, fragment.glsl, uniforms.json."""
+    """`jaxshade export EFFECT|FILE --glsl DIR`: vertex.glsl, fragment.glsl, uniforms.json."""
     from ._glsl import to_glsl
 
-    effect = _get_effect(args.effect)
+    effect = _effect_or_file(args.effect)
     glsl = to_glsl(effect, dialect=args.dialect)  # GLSLExportError is a ValueError: status 2
     os.makedirs(args.glsl, exist_ok=True)
     for fname, text in (("vertex.glsl", glsl.vertex), ("fragment.glsl", glsl.fragment),
@@ -282,10 +293,10 @@ def cmd_export(args) -> int:
 
 
 def cmd_share(args) -> int:
-    """`jaxshade share EFFECT -o page.html`: one self-contained live WebGL2 page."""
+    """`jaxshade share EFFECT|FILE -o page.html`: one self-contained live WebGL2 page."""
     from ._share import iframe_snippet, share_page, slider_count
 
-    effect = _get_effect(args.effect)
+    effect = _effect_or_file(args.effect)
     size = _parse_size(args.size)
     params = _parse_params(args.param, effect)
     page = share_page(effect, size, params=params, time=args.time, title=args.effect,

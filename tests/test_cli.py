@@ -117,3 +117,23 @@ def test_save_options_and_shader_file_errors(tmp_path, capsys):
         assert main(args) == 2
         assert message in capsys.readouterr().err
         assert not (tmp_path / "x.png").exists()
+
+
+def test_export_and_share_take_a_shader_file(tmp_path, capsys):
+    # No render: GLSL from the file's compiled graph, the same as from the effect.
+    f = tmp_path / "cel.jss.json"
+    assert main(["save", "cel-shading", "-o", str(f), "--no-scene"]) == 0
+    a, b = tmp_path / "from_file", tmp_path / "from_effect"
+    assert main(["export", str(f), "--glsl", str(a)]) == 0
+    assert main(["export", "cel-shading", "--glsl", str(b)]) == 0
+    for name in ("vertex.glsl", "fragment.glsl"):  # the header comment names the class
+        got, want = ((d / name).read_text().splitlines() for d in (a, b))
+        assert [x for x in got if "LoadedShader" not in x] == [
+            x for x in want if "CelShading" not in x
+        ]
+        assert len(got) == len(want) > 20
+    page = tmp_path / "cel.html"
+    assert main(["share", str(f), "-o", str(page), "--size", "32x32"]) == 0
+    assert "<iframe" in capsys.readouterr().out
+    assert (a / "fragment.glsl").read_text().splitlines()[-2] in page.read_text()
+    assert main(["share", str(tmp_path / "missing.jss.json"), "-o", str(page)]) == 2

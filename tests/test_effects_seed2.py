@@ -60,6 +60,15 @@ def test_effect_renders_without_nan(name):
     assert (np.abs(img - bg).max(-1) > 0.02).sum() >= 12  # something was drawn
 
 
+@pytest.mark.parametrize("name", NEW_EFFECTS)
+def test_effect_round_trips_through_a_shader_file(name, tmp_path):
+    # After the render above in this file (same worker): the original frame and the
+    # loaded shader's reuse its compiled draw. See tests/test_shaderfile.py.
+    from test_shaderfile import check_round_trip
+
+    check_round_trip(name, tmp_path)
+
+
 # -- spritesheet -------------------------------------------------------------------------
 
 

@@ -83,26 +83,26 @@ def _fd(f, x, eps):
 
 
 def test_grad_and_jacfwd_of_shading_params_match_finite_differences():
-    # The default render's derivative is that of the blended image (the silhouette
-    # surrogate; its value is the aliased one): the same tangents as antialias="blend",
-    # whose loss the differences are then taken of.
+    # The default render's value is the aliased image and its derivative that of the
+    # blended one (the silhouette surrogate): forward mode against central differences
+    # of the blended render, reverse mode against forward mode.
     target = render({"ambient": 0.3, "diffuse color": (0.2, 0.9, 0.4, 1.0)})
     c0 = jnp.array([0.8, 0.3, 0.6, 1.0])
     dc = jnp.array([0.3, -0.2, 0.5, 0.0])
-    img, d_default = jax.jvp(lambda c: render({"diffuse color": c}), (c0,), (dc,))
-    img_b, d_blend = jax.jvp(
-        lambda c: render({"diffuse color": c}, antialias="blend"), (c0,), (dc,)
-    )
+    img, d_img = jax.jvp(lambda c: render({"diffuse color": c}), (c0,), (dc,))
     np.testing.assert_array_equal(img, render({"diffuse color": c0}, antialias=False))
-    assert np.abs(np.asarray(img_b) - np.asarray(img)).max() > 0.1  # the blend differs...
-    np.testing.assert_allclose(d_default, d_blend, rtol=1e-6, atol=1e-7)  # ...its tangent not
+    blend = jax.jit(lambda c: render({"diffuse color": c}, antialias="blend"))
+    assert np.abs(np.asarray(blend(c0)) - np.asarray(img)).max() > 0.1  # the blend differs
+    h = 1e-2
+    fd = (np.asarray(blend(c0 + h * dc)) - np.asarray(blend(c0 - h * dc))) / (2 * h)
+    np.testing.assert_allclose(d_img, fd, atol=2e-4)  # its derivative is the default's
 
     def loss(c):
-        return jnp.mean((render({"diffuse color": c}, antialias="blend") - target) ** 2)
+        return jnp.mean((render({"diffuse color": c}) - target) ** 2)
 
     g = jax.grad(loss)(c0)
-    fd = _fd(lambda c: float(loss(jnp.asarray(c))), c0, 1e-2)
-    np.testing.assert_allclose(g, fd, rtol=2e-2, atol=1e-6)
+    want = 2 * np.mean((np.asarray(img) - np.asarray(target)) * np.asarray(d_img))
+    np.testing.assert_allclose(float(g @ dc), want, rtol=1e-4, atol=1e-8)
 
     def pixels(light):
         return render({"light direction": light})[8:16, 8:16, 0].reshape(-1)

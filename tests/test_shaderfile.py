@@ -43,8 +43,31 @@ def check_same_program(a: js.Shader, b: js.Shader) -> None:
         pb.varyings, pb.kills, pb.position, pb.color)  # fmt: skip
 
 
-@pytest.mark.parametrize("name", effects.names())
+# The sprite, particle and multi-pass effects are round-tripped in
+# tests/test_effects_seed2.py, right after that file renders the same frame: one compiled
+# draw serves both (the loaded program equals the original, so it hits the jit cache).
+SEED2 = ("explosion", "flag", "fog", "particles", "portal", "render-to-texture",
+         "shadow-mapping", "spritesheet")  # fmt: skip
+
+
+def test_every_effect_is_round_tripped_somewhere():
+    from test_effects_seed2 import NEW_EFFECTS
+
+    assert set(SEED2) == set(NEW_EFFECTS)
+    assert set(effects.names()) == set(SEED2) | set(HERE)
+
+
+HERE = tuple(n for n in effects.names() if n not in SEED2)
+
+
+@pytest.mark.parametrize("name", HERE)
 def test_every_effect_round_trips_bit_for_bit(name, tmp_path):
+    check_round_trip(name, tmp_path)
+
+
+def check_round_trip(name, tmp_path):
+    """Effect `name` saved with its scene and loaded: the same programs, parameters,
+    passes and states, save after load the identity, and the same frame bit for bit."""
     fx = effects.get(name)
     scene = sf.effect_scene(fx, SIZE, time=TIME)
     path = tmp_path / f"{name}.jss.json"
