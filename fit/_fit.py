@@ -38,7 +38,6 @@ included (their tangents are computed, and are zero).
 
 from __future__ import annotations
 
-import inspect
 import math
 import os
 import time as _time
@@ -54,6 +53,7 @@ import optimistix as optx
 
 import jaxshade as js
 from jaxshade._compile import Program
+from jaxshade._shader import program_of
 from jaxshade._states import antialias_mode
 
 from ._lm import LevenbergMarquardt, _State as _LMState
@@ -368,20 +368,6 @@ def _shrinks(dynamic) -> int:
 
 # --------------------------------------------------------------------------------------
 # Input checks
-
-
-def _program_of(shader) -> Program:
-    # a plain lookup, not getattr(..., None): an AttributeError raised while the shader's
-    # own methods build the graph (a typo) must reach the user as it is
-    prog = shader
-    if (
-        not isinstance(shader, Program)
-        and inspect.getattr_static(shader, "program", None) is not None
-    ):
-        prog = shader.program
-    if not isinstance(prog, Program):
-        raise TypeError(f"`shader` must be a jaxshade.Shader instance, got {type(shader).__name__}")
-    return prog
 
 
 def _load_target(t, what: str) -> np.ndarray:
@@ -1064,7 +1050,7 @@ def fit(
     for an unknown keyword.
     """
     t_start = _time.perf_counter()
-    prog = _program_of(shader)
+    prog = program_of(shader)  # a shader's own graph-build errors reach the user as they are
     infos = {p.name: p for p in prog.params}
     _check_options(solver, integer_search, supersample, pyramid, max_steps, render_kwargs)
     if isinstance(params, str):

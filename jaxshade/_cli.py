@@ -135,14 +135,22 @@ def _is_shader_file(spec: str) -> bool:
     return spec.endswith(".json") or os.sep in spec
 
 
+def _effect_or_file(spec: str):
+    """An effect by name, or the shader of a `.jss.json` file (`load_shader`)."""
+    if not _is_shader_file(spec):
+        return _get_effect(spec)
+    from ._shaderfile import load_shader
+
+    if not os.path.isfile(spec):
+        raise UsageError(f"shader file {spec!r} does not exist")
+    return load_shader(spec)
+
+
 def _render_file(args) -> int:
     """`jaxshade render FILE.jss.json`: the file's scene (or --mesh and a default camera)."""
     from ._image import save_image
-    from ._shaderfile import load_shader
 
-    if not os.path.isfile(args.effect):
-        raise UsageError(f"shader file {args.effect!r} does not exist")
-    shader = load_shader(args.effect)
+    shader = _effect_or_file(args.effect)
     scene = shader.scene or {}
     size = _parse_size(args.size) if args.size else tuple(scene.get("size", (256, 256)))
     params = _parse_params(args.param, shader)
@@ -263,17 +271,6 @@ def cmd_fit(args) -> int:
     from jaxshade import fit
 
     return fit.cli_main(args, _get_effect, _parse_size, _parse_params, _mesh)
-
-
-def _effect_or_file(spec: str):
-    """An effect by name, or the shader of a `.jss.json` file (`load_shader`)."""
-    if not _is_shader_file(spec):
-        return _get_effect(spec)
-    from ._shaderfile import load_shader
-
-    if not os.path.isfile(spec):
-        raise UsageError(f"shader file {spec!r} does not exist")
-    return load_shader(spec)
 
 
 def cmd_export(args) -> int:

@@ -40,17 +40,12 @@ from ._raster import (
     pixel_ndc,
     raster_keys,
 )
+from ._shader import program_of as _program  # a shader's own errors pass unchanged
 from ._states import States, blend, blend_affine, is_affine, make_states
 from ._texture import construct_mip, texture
 
 
 TRACES = {"render": 0}  # incremented each time the draw is traced (tests count retraces)
-
-
-def _program(shader) -> Program:
-    from ._shader import program_of  # errors of the shader's own methods pass unchanged
-
-    return program_of(shader)
 
 
 def check_params(prog: Program, params: Mapping[str, Any] | None) -> dict[str, jax.Array]:
@@ -147,9 +142,9 @@ def pad_mesh(attrs: dict[str, jax.Array], tri: jax.Array):
     return attrs, tri
 
 
-def mesh_inputs(prog: Program, mesh) -> tuple[dict[str, jax.Array], jax.Array]:
+def mesh_inputs(prog: Program, mesh, pad: bool = True) -> tuple[dict[str, jax.Array], jax.Array]:
     """The vertex attributes the program reads, {component: (V', k)}, and triangles
-    (T', 3), padded to their size classes (`pad_mesh`)."""
+    (T', 3), padded to their size classes (`pad_mesh`) unless `pad` is False."""
     for attr in ("triangles", "component", "components"):
         if not hasattr(mesh, attr):
             raise TypeError(
@@ -167,7 +162,8 @@ def mesh_inputs(prog: Program, mesh) -> tuple[dict[str, jax.Array], jax.Array]:
         attrs[name] = jnp.asarray(mesh.component(name), jnp.float32)
     if not attrs:  # the vertex count must still be known
         attrs["XYZ"] = jnp.asarray(mesh.component("XYZ"), jnp.float32)
-    return pad_mesh(attrs, jnp.asarray(mesh.triangles, jnp.int32))
+    tri = jnp.asarray(mesh.triangles, jnp.int32)
+    return pad_mesh(attrs, tri) if pad else (attrs, tri)
 
 
 _TOPOLOGY: dict[tuple, Any] = {}
@@ -653,13 +649,12 @@ def evaluate_vertices(
     prog = _program(shader)
     camera = Camera.look_at() if camera is None else camera
     pvals = check_params(prog, params)
-    attrs, _ = mesh_inputs(prog, mesh)
-    n_real = int(np.shape(mesh.component("XYZ"))[0])
+    attrs, _ = mesh_inputs(prog, mesh, pad=False)  # no draw: nothing to share compiles with
     xf = jnp.eye(4, dtype=jnp.float32) if transform is None else jnp.asarray(transform, jnp.float32)
     uni = eval_uniforms(prog, pvals, _builtins(camera, xf, (1, 1), time))
     n_vert = next(iter(attrs.values())).shape[0]
     clip, vary = vertex_stage(prog, uni, attrs, n_vert)
-    return {"position": clip[:n_real], "varyings": vary[:n_real]}
+    return {"position": clip, "varyings": vary}
 
 
 def vertex_stage(prog: Program, uni, attrs: dict, n_vert: int):
