@@ -14,8 +14,9 @@ import time as _time
 from collections.abc import Callable
 from typing import Any
 
-from ._fit import SOLVERS, fit
+from ._fit import fit
 from ._params import canonical
+from ._solve import SOLVERS
 
 
 __all__ = ["cli_main"]
@@ -60,7 +61,9 @@ def cli_main(
     - `args`: an argparse namespace with `effect`, `target`, `fit` (comma-separated
       names), `init` (list of NAME=VALUE or None), `mesh`, `solver`, `max_steps`,
       `report` (a PNG path or None), and optionally `supersample` (`--supersample`)
-      and `pyramid` (`--pyramid`: an integer or "auto").
+      and `pyramid` (`--pyramid`: an integer or "auto"), `devices` (`--devices`: the
+      views shard over the first N devices) and `writer` (False: another process of a
+      `jax.distributed` run writes the report).
     - `get_effect(name)`, `parse_size(text)`, `parse_params(items, shader)`,
       `get_mesh(spec, effect)`: the CLI's helpers; they raise its usage error (or
       ValueError) with the valid names.
@@ -103,9 +106,10 @@ def cli_main(
             init=init,
             solver=args.solver,
             max_steps=int(args.max_steps),
-            report=args.report,
+            report=args.report if getattr(args, "writer", True) else None,
+            devices=getattr(args, "devices", None),
             supersample=int(_or(getattr(args, "supersample", None), 1)),
-            pyramid=_pyramid(_or(getattr(args, "pyramid", None), "1")),
+            pyramid=_pyramid(_or(getattr(args, "pyramid", None), "auto")),
             progress=True,
             **effect.render_kwargs(),
         )
@@ -119,7 +123,7 @@ def cli_main(
     if res.insensitive:
         print(f"insensitive (kept at their start): {', '.join(res.insensitive)}")
     print(f"status: {res.status}")
-    if args.report:
+    if args.report and getattr(args, "writer", True):
         print(f"wrote {args.report}")
     return 0 if res.success else 1
 

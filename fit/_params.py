@@ -15,7 +15,7 @@ the component, floored at a tenth of the parameter's largest such magnitude, and
 that is zero too; then a unit change of z is a change of about 100% of x.
 
 Integer parameters are never in z: `jaxshade.fit` searches them discretely (see
-`_fit.py`), within their bounds, `DEFAULT_INTEGER_BOUNDS` when neither the shader nor the
+`_integers.py`), within their bounds, `DEFAULT_INTEGER_BOUNDS` when neither the shader nor the
 caller gives any.
 """
 
@@ -74,14 +74,20 @@ def resolve_bounds(info, user: tuple | None) -> tuple[float, float]:
     raw = user if user is not None else info.bounds
     if raw is None and info.integer:
         raw = DEFAULT_INTEGER_BOUNDS
+    return parse_bounds(info.name, raw)
+
+
+def parse_bounds(name: str, raw: tuple | None) -> tuple[float, float]:
+    """(lo, hi) floats of a (lo, hi) pair whose None sides are open (-inf / inf); None is
+    open on both sides. Raises, naming `name`, unless lo < hi."""
     if raw is None:
         return -math.inf, math.inf
     if len(raw) != 2:
-        raise ValueError(f"bounds of {info.name!r} must be (lo, hi), got {raw!r}")
+        raise ValueError(f"bounds of {name!r} must be (lo, hi), got {raw!r}")
     lo = -math.inf if raw[0] is None else float(raw[0])
     hi = math.inf if raw[1] is None else float(raw[1])
     if not lo < hi:
-        raise ValueError(f"bounds of {info.name!r} must have lo < hi, got ({lo}, {hi})")
+        raise ValueError(f"bounds of {name!r} must have lo < hi, got ({lo}, {hi})")
     return lo, hi
 
 

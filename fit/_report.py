@@ -15,7 +15,7 @@ from PIL import Image, ImageDraw
 
 import jaxshade as js
 
-from ._fit import render_target
+from ._problem import render_target
 
 
 __all__ = ["report_image"]
@@ -101,7 +101,16 @@ def report_image(
     h, w = tgt.shape[:2]
     kw = dict(render_kwargs, background=background)
     start = render_target(shader, mesh, camera, (w, h), res.start, supersample, **kw)
-    result = render_target(shader, mesh, camera, (w, h), res.all_params(), supersample, **kw)
+    # Fitted scene variables (`fit._scene`): the result is drawn with the fitted objects.
+    fitted = {k.split(".", 1)[0] for k in res.params if "." in k}
+    kw_res = dict(kw)
+    if "texture" in fitted:
+        kw_res["textures"] = res.textures
+    if "transform" in fitted:
+        kw_res["transform"] = res.transform
+    result = render_target(shader, res.mesh if "mesh" in fitted else mesh,
+                           res.camera if "camera" in fitted else camera, (w, h),
+                           res.all_params(), supersample, **kw_res)  # fmt: skip
     diff = np.abs(result[..., :3] - tgt[..., :3])
     peak = float(diff.max())
     gain = float(np.clip(1.0 / peak, 1.0, 100.0)) if peak > 0 else 1.0

@@ -43,6 +43,7 @@ def round_trip(
     progress: bool = False,
     report: str | None = None,
     colors: bool = False,
+    pyramid: int | str = 1,
 ) -> dict[str, Any]:
     """Render the target with `HIDDEN` (and `HIDDEN_COLORS` when `colors`), fit from
     `START` (and `START_COLORS`); return {"result", "error" (relative, of the line
@@ -56,7 +57,7 @@ def round_trip(
     start = {**START, **START_COLORS} if colors else START
     res, seconds = round_trip_fit(shader, mesh, size, hidden, start, supersample=supersample,
                                   solver=solver, max_steps=max_steps, progress=progress,
-                                  report=report)  # fmt: skip
+                                  pyramid=pyramid, report=report)  # fmt: skip
     error = abs(res.params["wire_width"] / HIDDEN["wire_width"] - 1.0)
     color_error = 0.0
     if colors:

@@ -9,7 +9,14 @@ them.
 
 import numpy as np
 import pytest
-from jaxshade.fit import _fit, cel, waves, wireframe  # pyright: ignore[reportMissingImports]
+from jaxshade.fit import (  # pyright: ignore[reportMissingImports]
+    _integers,
+    _problem,
+    _solve,
+    cel,
+    waves,
+    wireframe,
+)
 from shaders import Lambert
 
 import jaxshade as js
@@ -53,20 +60,20 @@ def probe_result():
 
 
 def test_cel_round_trip_recovers_thickness_levels_light_and_ambient(monkeypatch):
-    solve_level, solves = _fit._Session._solve_level, []
+    solve_level, solves = _solve._Session._solve_level, []
 
     def spy(self, z0, tf, size, label, coarse=False, start=None):
         solves.append((label.split(",")[0], tuple(size), coarse))
         return solve_level(self, z0, tf, size, label, coarse=coarse, start=start)
 
-    scan, scans = _fit._Session.scan, []
+    scan, scans = _solve._Session.scan, []
 
     def scan_spy(self, z, tf, name, values, size=None):
         scans.append((name, None if size is None else tuple(size), len(values)))
         return scan(self, z, tf, name, values, size)
 
-    monkeypatch.setattr(_fit._Session, "_solve_level", spy)
-    monkeypatch.setattr(_fit._Session, "scan", scan_spy)
+    monkeypatch.setattr(_solve._Session, "_solve_level", spy)
+    monkeypatch.setattr(_solve._Session, "scan", scan_spy)
     out = cel.round_trip(size=48, supersample=2)
     res, err = out["result"], out["errors"]
     # The relaxed solve runs on the coarse levels only (12², 24²), each ending early;
@@ -120,7 +127,7 @@ def test_a_coarse_level_ends_when_its_steps_stop_gaining(monkeypatch):
     targets = [fit.render_target(PROBE, QUAD, cams[0], (8, 8), hidden)]
     kw = dict(params=["color"], cameras=cams, targets=targets, pyramid=2, progress=False,
               init={"color": (0.9, 0.1, 0.8)})  # fmt: skip
-    solve_level, coarse_steps = _fit._Session._solve_level, []
+    solve_level, coarse_steps = _solve._Session._solve_level, []
 
     def spy(self, *args, coarse=False, **kwargs):
         before = self.steps
@@ -129,9 +136,9 @@ def test_a_coarse_level_ends_when_its_steps_stop_gaining(monkeypatch):
             coarse_steps.append(self.steps - before)
         return out
 
-    monkeypatch.setattr(_fit._Session, "_solve_level", spy)
+    monkeypatch.setattr(_solve._Session, "_solve_level", spy)
     for rtol in (0.0, 1.0):
-        monkeypatch.setattr(_fit, "COARSE_RTOL", rtol)
+        monkeypatch.setattr(_solve, "COARSE_RTOL", rtol)
         res = fit.fit(PROBE, QUAD, None, None, **kw)
         assert res.success and res.loss < 1e-9, res.status
     # rtol 0: the coarse level runs until the solver's tolerances (or the stall rule of
@@ -146,7 +153,7 @@ def test_levenberg_marquardt_ends_after_steps_without_gain(monkeypatch, real_ste
     last true loss) the solve ends as converged after `STALL_STEPS` flat steps, but only
     once a step has lowered the loss: flat from the start (as if every trial were
     rejected) it goes on to the solver's own test."""
-    step, seen, jacobian = _fit._solver_step, [], _fit._Session.jacobian
+    step, seen, jacobian = _solve._solver_step, [], _solve._Session.jacobian
 
     def start(self, *args, **kwargs):  # the start check: its loss is the first floor
         out = jacobian(self, *args, **kwargs)
@@ -158,18 +165,18 @@ def test_levenberg_marquardt_ends_after_steps_without_gain(monkeypatch, real_ste
         seen.append(loss)
         return y, dynamic, seen[min(len(seen), real_steps + 1) - 1], ok
 
-    monkeypatch.setattr(_fit._Session, "jacobian", start)
-    monkeypatch.setattr(_fit, "_solver_step", floor)
+    monkeypatch.setattr(_solve._Session, "jacobian", start)
+    monkeypatch.setattr(_solve, "_solver_step", floor)
     # The solver's own test never passes (as at a floor that it cannot see), so only the
     # stall rule or max_steps can end the solve.
-    terminate = _fit._solver_terminate
-    monkeypatch.setattr(_fit, "_solver_terminate", lambda *a: (False, terminate(*a)[1]))
+    terminate = _solve._solver_terminate
+    monkeypatch.setattr(_solve, "_solver_terminate", lambda *a: (False, terminate(*a)[1]))
     res = fit.fit(PROBE, QUAD, None, PROBE_TARGET, params=["color"], progress=False,
                   init={"color": (0.9, 0.1, 0.8)}, rtol=1e-9, atol=1e-12, max_steps=12)  # fmt: skip
     assert res.success == bool(real_steps), res.status
     if real_steps:
         assert "in a row" in res.status, res.status
-        assert res.steps == real_steps + _fit.STALL_STEPS
+        assert res.steps == real_steps + _solve.STALL_STEPS
     else:  # never stalled: it ran to max_steps
         assert "in a row" not in res.status and res.steps == 12, res.status
 
@@ -261,7 +268,7 @@ R32 = range(1, 33)
 )  # fmt: skip
 def test_integer_search_global_and_local(table, bounds, near, found, scored):
     sess = _ScanTable(table)
-    best = _fit._search_integer(sess, None, None, "levels", *bounds, None, near)  # pyright: ignore[reportArgumentType]
+    best = _integers._search_integer(sess, None, None, "levels", *bounds, None, near)  # pyright: ignore[reportArgumentType]
     assert best == found and isinstance(best, float)
     assert len(set(sess.scored)) == len(sess.scored)  # no candidate rendered twice
     if scored is not None:
@@ -275,7 +282,7 @@ def test_pyramid_levels_stop_near_12_pixels():
     assert [fit.pyramid_levels((n, n)) for n in (8, 12, 23, 24, 48, 128, 256)] == [
         1, 1, 1, 2, 3, 4, 5]  # fmt: skip
     assert fit.pyramid_levels((128, 40)) == 2  # the smaller side decides
-    sizes = _fit._level_sizes((128, 128), "auto")
+    sizes = _solve._level_sizes((128, 128), "auto")
     assert sizes[0] == (16, 16) and sizes[-1] == (128, 128) and len(sizes) == 4
 
 
@@ -335,8 +342,9 @@ SMALL = np.zeros((8, 8, 4), np.float32)
         ({"params": []}, ValueError, r"`params` is empty; valid parameters: ambient"),
         ({"params": ["ambient"], "size": (16, 8)}, ValueError,
          r"the target is 8x8 \(W x H\) but the render size is 16x8"),
-        ({"params": ["ambient"], "solver": "adam"}, ValueError,
-         r"unknown solver 'adam'; valid solvers: levenberg-marquardt, bfgs, nelder-mead"),
+        ({"params": ["ambient"], "solver": "sgd"}, ValueError,
+         r"unknown solver 'sgd'; valid solvers: auto, levenberg-marquardt, bfgs, nelder-mead, "
+         r"adam"),
         ({"params": ["ambient"], "mask": np.ones((4, 4))}, ValueError,
          r"`mask` must have shape \(H, W\) = \(8, 8\), got \(4, 4\)"),
         ({"params": ["ambient"], "mask": np.zeros((8, 8))}, ValueError, r"`mask` is zero"),
@@ -502,7 +510,7 @@ def test_fit_problem_keeps_triangles_static_so_topology_is_computed_once():
     from jaxshade._antialias import neighbours
 
     mesh = js.meshes.icosphere(1)
-    data = _fit._MeshData.of(mesh)
+    data = _problem._MeshData.of(mesh)
     seen = []
 
     @jax.jit
@@ -515,5 +523,5 @@ def test_fit_problem_keeps_triangles_static_so_topology_is_computed_once():
     n_tri = mesh.triangles.shape[0]  # the draw pads triangles to a size class: with -1
     np.testing.assert_array_equal(seen[0][:n_tri], neighbours(np.asarray(mesh.triangles)))
     assert (seen[0][n_tri:] == -1).all()
-    rebuilt = _fit._MeshData.of(mesh).mesh()  # a second fit of the same mesh: same static key
-    assert _fit._MeshData.of(rebuilt).triangles == data.triangles
+    rebuilt = _problem._MeshData.of(mesh).mesh()  # a second fit of the same mesh: same static key
+    assert _problem._MeshData.of(rebuilt).triangles == data.triangles

@@ -1,0 +1,291 @@
+"""First-order fitting: optax's Adam through `optimistix.OptaxMinimiser`, for variables
+too large for Levenberg-Marquardt (a texture, thousands of vertices).
+
+A Levenberg-Marquardt step needs a Jacobian, 1 + k renders in forward mode for k
+fitted scalars; a first-order step needs one reverse-mode gradient of the loss, whatever
+k. `run` steps `optimistix.OptaxMinimiser` by hand (`solver.init`, then `solver.step`
+`steps` times, the step compiled once with `equinox.filter_jit`), handing each step its
+own data: with a view sampler (`sampler`), every step sees a new view (camera and target),
+as nvdiffrast's samples train. The view is an input of the compiled step, never a
+constant, so new cameras never retrace it (`TRACES` counts its traces).
+
+OptaxMinimiser can take new data each step because its state holds only optax's state,
+the step count and the last loss; the step function closes over nothing of the view.
+Its Cauchy termination test compares losses of different views when they change, so
+`run` ignores it and runs the given number of steps (a first-order solve has no
+convergence test worth the name on a stochastic loss; the user picks `steps`).
+
+The loss of a step (`history`) is the loss of that step's view at the point the step
+started from (optimistix evaluates f before the update).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+import jaxshade as js
+
+
+__all__ = ["DEFAULT_LEARNING_RATE", "DEFAULT_STEPS", "TRACES", "make_optimiser", "run", "sampler"]
+
+DEFAULT_LEARNING_RATE = 0.05
+"""Adam's step size in z, the unconstrained variables (`fit._params`): a unit of z is
+about 100% of a variable's start magnitude, or, for a bounded one (colours, texels),
+the logit of its place in the bounds."""
+
+DEFAULT_STEPS = 200
+"""First-order steps when `steps` is not given."""
+
+TRACES = {"step": 0}
+"""Incremented each time the first-order step is traced (tests count retraces)."""
+
+_TAGS: frozenset = frozenset()
+
+
+def make_optimiser(solver, learning_rate) -> optx.OptaxMinimiser:
+    """`optimistix.OptaxMinimiser` of `solver`: "adam" (optax.adam at `learning_rate`, a
+    float or an optax schedule) or any `optax.GradientTransformation`."""
+    try:
+        import optax
+    except ImportError:  # pragma: no cover - optax is a dependency of the fit extra
+        raise ImportError(
+            "the first-order solver needs optax: pip install 'jaxshade[fit]' (or optax)"
+        ) from None
+    if isinstance(solver, str):
+        optim = optax.adam(learning_rate)
+    else:
+        optim = solver
+    # rtol = atol = 0: the Cauchy test never passes; `run` runs its `steps`.
+    return optx.OptaxMinimiser(optim, rtol=0.0, atol=0.0)
+
+
+@eqx.filter_jit
+def _init(solver, fn, y, data):
+    return solver.init(fn, y, data, {}, jax.ShapeDtypeStruct((), jnp.float32), None, _TAGS)
+
+
+@eqx.filter_jit
+def _step(solver, fn, y, data, state):
+    TRACES["step"] += 1
+    y, state, _ = solver.step(fn, y, data, {}, state, _TAGS)
+    finite = jnp.all(jnp.isfinite(y))
+    return y, state, state.f, finite
+
+
+@dataclass
+class FirstOrder:
+    """What `run` did: `z` (k,) float32 NumPy, the last point (after the last step), or
+    when `nonfinite` (a loss or a point became NaN or infinite) the last point whose
+    loss was finite; `history` the loss of each step's view at the point it started
+    from; `steps` taken (a step whose loss was not finite counts, and is not in
+    `history`); `status`."""
+
+    z: np.ndarray
+    history: list[float] = field(default_factory=list)
+    steps: int = 0
+    status: str = ""
+    nonfinite: bool = False
+
+
+def run(
+    fn: Callable[[jax.Array, Any], tuple[jax.Array, Any]],
+    z0,
+    data_at: Callable[[int], Any],
+    steps: int,
+    *,
+    solver: Any = "adam",
+    learning_rate: Any = DEFAULT_LEARNING_RATE,
+    on_step: Callable[[int, float], None] | None = None,
+) -> FirstOrder:
+    """Minimise `fn(z, data)[0]` from `z0` (k,) by `steps` first-order steps.
+
+    - `fn`: an `equinox.Module` (or any hashable callable) (z, data) -> (loss (), aux).
+    - `data_at(i)`: the data (a pytree of arrays, one structure for every i) of step i.
+    - `solver`, `learning_rate`: see `make_optimiser`.
+    - `on_step(i, loss)`: called after each step with its loss.
+    """
+    opt = make_optimiser(solver, learning_rate)
+    y = jnp.asarray(np.asarray(z0, np.float32))
+    state = _init(opt, fn, y, data_at(0))
+    out = FirstOrder(np.asarray(y))
+    for i in range(int(steps)):
+        y_new, state, loss, finite = _step(opt, fn, y, data_at(i), state)
+        loss = float(loss)
+        out.steps += 1
+        if not math.isfinite(loss):  # at y: back to the last point whose loss was finite
+            out.status = f"stopped at step {i + 1}: non-finite value: the loss became {loss}"
+            out.nonfinite = True
+            return out
+        out.z = np.asarray(y)  # its loss is finite
+        out.history.append(loss)
+        if on_step is not None:
+            on_step(i, loss)
+        if not bool(finite):
+            out.status = (
+                f"stopped at step {i + 1}: non-finite value: the next point is not finite "
+                "(a NaN or infinite derivative?)"
+            )
+            out.nonfinite = True
+            return out
+        y = y_new
+    out.z = np.asarray(y)
+    name = solver if isinstance(solver, str) else type(solver).__name__
+    out.status = f"ran {out.steps} steps ({name}, learning_rate={_lr(learning_rate)})"
+    return out
+
+
+def _lr(lr) -> str:
+    return f"{lr:g}" if isinstance(lr, int | float) else "a schedule"
+
+
+def sampler(
+    view_sampler, seed: int = 0
+) -> tuple[Callable[[int], tuple[js.Camera, np.ndarray]], tuple[int, ...]]:
+    """(a function step -> (camera, target (H, W, C) float32), the target's shape) of
+    `view_sampler`: a callable (step: int, key: jax PRNG key) -> (camera, target), called
+    with `jax.random.fold_in(PRNGKey(seed), step)`, or a sequence of (camera, target)
+    pairs, one drawn at random per step. Every view must have the first's target shape
+    and camera kind (perspective or orthographic): they are inputs of one compiled step.
+    """
+    base = jax.random.PRNGKey(seed)
+    if callable(view_sampler):
+        draw = view_sampler
+    else:
+        pairs = list(view_sampler)
+        if not pairs:
+            raise ValueError("`view_sampler` is an empty sequence; give (camera, target) pairs")
+        for p in pairs:
+            if not (isinstance(p, Sequence) and len(p) == 2):
+                raise TypeError(
+                    "`view_sampler` must be a callable (step, key) -> (camera, target) or a "
+                    f"sequence of (camera, target) pairs; got an entry {type(p).__name__}"
+                )
+        n = len(pairs)
+        draw = lambda step, key: pairs[int(jax.random.randint(key, (), 0, n))]
+    first: dict[str, Any] = {}
+
+    def at(step: int) -> tuple[js.Camera, np.ndarray]:
+        if step == 0 and "view" in first:
+            return first.pop("view")  # drawn once for the shape: not drawn twice
+        got = draw(step, jax.random.fold_in(base, step))
+        if not (isinstance(got, tuple | list) and len(got) == 2):
+            raise TypeError(
+                f"`view_sampler` must return (camera, target), got {type(got).__name__}"
+            )
+        cam, tgt = got
+        if not isinstance(cam, js.Camera):
+            raise TypeError(
+                f"`view_sampler` returned a {type(cam).__name__} as camera; expected a "
+                "jaxshade.Camera"
+            )
+        tgt = np.asarray(tgt, np.float32)
+        if tgt.ndim != 3 or tgt.shape[-1] not in (3, 4):
+            raise ValueError(
+                f"`view_sampler`'s target must have shape (H, W, 3) or (H, W, 4), got {tgt.shape}"
+            )
+        if not np.all(np.isfinite(tgt)):
+            raise ValueError(f"`view_sampler`'s target at step {step} has NaN or infinite values")
+        if not first:
+            first.update(shape=tgt.shape, ortho=cam.ortho)
+        elif tgt.shape != first["shape"] or cam.ortho != first["ortho"]:
+            raise ValueError(
+                f"`view_sampler` gave at step {step} a target of shape {tgt.shape} "
+                f"(orthographic {cam.ortho}); every view must match the first "
+                f"({first['shape']}, orthographic {first['ortho']})"
+            )
+        return cam, tgt
+
+    view = at(0)
+    first["view"] = view
+    return at, view[1].shape
+
+
+@eqx.filter_jit
+def _loss(fn, z, data):
+    return fn(z, data)[0]
+
+
+EVAL_VIEWS = 4
+"""With a view sampler and no targets, the start and final losses are the mean over
+this many held-out views (the sampler's views after the last step's)."""
+
+
+def solve(sess, z, tf, *, steps: int, solver, learning_rate, sample=None) -> tuple:
+    """The first-order phase of `fit`: `steps` steps of `solver` on the session's loss.
+
+    - `sess`: the `fit._solve._Session` (its problem, data, history and counts).
+    - `sample`: None (every step sees every view of `sess`) or a function step ->
+      (camera, target) (`sampler`); the session's single view then only supplies the
+      time and the weights, and each step puts its own camera and target in.
+
+    The start and final `loss` are of the session's views, or with `sample` the mean over
+    `EVAL_VIEWS` held-out sampled views. Counts: a step is 2 renders (the forward image
+    and its reverse-mode gradient), a loss evaluation 1. Returns (z, success, status,
+    loss): success when the final loss is finite and below the start's.
+    """
+    from ._problem import _LossFn
+
+    problem, data = sess.problem(), sess.data(sess.full, tf)
+    fn = _LossFn(problem)
+    channels = sess.statics[0]
+
+    def with_view(cam, tgt):
+        view = data.views[0]
+        new = eqx.tree_at(lambda v: (v.camera, v.target), view,
+                          (cam, jnp.asarray(tgt[..., :channels], jnp.float32)))  # fmt: skip
+        return eqx.tree_at(lambda d: d.views, data, (new,))
+
+    if sample is None:
+        data_at = lambda i: data
+        evals = [data]
+    else:
+        data_at = lambda i: with_view(*sample(i))
+        evals = [with_view(*sample(int(steps) + j)) for j in range(EVAL_VIEWS)]
+
+    def evaluate(zz) -> float:
+        sess.renders += len(evals)
+        vals = [float(_loss(fn, jnp.asarray(zz), d)) for d in evals]
+        return float(np.mean(vals))
+
+    start = evaluate(z)
+    sess.log(start)
+    if not math.isfinite(start):
+        status = (
+            f"stopped at the start: non-finite loss ({start}) at the start values; check "
+            "`init`, `bounds` and the target"
+        )
+        return z, False, status, start
+
+    logged = [0]
+
+    def on_step(i, loss):
+        logged[0] += 1
+        sess.steps += 1
+        sess.renders += 2
+        sess.log(loss)
+        sess.bar.update(1)
+        sess.bar.set_postfix(loss=f"{loss:.3e}")
+
+    sess.bar.set_description(f"fit ({solver if isinstance(solver, str) else 'optax'})")
+    out = run(fn, z, data_at, steps, solver=solver, learning_rate=learning_rate,
+              on_step=on_step)  # fmt: skip
+    sess.steps += out.steps - logged[0]  # a step whose loss was not finite: not logged
+    sess.renders += 2 * (out.steps - logged[0])
+    loss = evaluate(out.z)
+    where = (
+        f"the mean over {EVAL_VIEWS} held-out sampled views" if sample is not None else "all views"
+    )
+    status = f"{out.status}; loss of {where}: {start:.3g} at the start, {loss:.3g} at the end"
+    success = (not out.nonfinite) and math.isfinite(loss) and loss < start
+    if not out.nonfinite and not loss < start:
+        status += " (no lower than the start: lower `learning_rate` or check the views)"
+    return out.z, success, status, loss
