@@ -1,11 +1,11 @@
-"""Animation: frames rendered over time as a `jax.vmap`, in batches with a progress bar."""
+"""Animation: frames rendered over time as a `jax.vmap`, in batches with a progress bar,
+each batch sharded over devices (`jaxshade._shard`)."""
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
+from . import _shard
 from ._render import render
 
 
@@ -21,6 +21,7 @@ def animate(
     params=None,
     batch: int = 8,
     progress: bool = True,
+    devices=None,
     **render_kwargs,
 ) -> np.ndarray:
     """Render `frames` frames at times start + i / fps (seconds).
@@ -30,6 +31,12 @@ def animate(
     `sequential_frames = True` (the blended particle effects) use `jax.lax.map` over the
     batch instead: same single compilation, frames one after the other. Render keywords
     pass through; an effect's own `default_camera()` / `render_kwargs()` are used when it has them.
+
+    `devices`: each batch is sharded over these devices (`jax.sharding`: every device
+    renders batch / D frames of each batch, under `jax.vmap` or, for sequential effects,
+    `jax.lax.map`): None (every device of `jax.devices()`, over every process in a
+    `jax.distributed` run, each of which gets every frame), an int n (the first n), or
+    a list of `jax.Device`s. `batch` is rounded up to a multiple of the device count.
 
     **Returns:** (frames, H, W, 4) float32 NumPy array.
     """
@@ -42,11 +49,12 @@ def animate(
     kw.pop("time", None)
     if camera is None and hasattr(shader, "default_camera"):
         camera = shader.default_camera(aspect=size[0] / size[1])
-    batch = max(1, min(int(batch), int(frames)))
+    mesh_ = _shard.device_mesh(devices)
+    batch = _shard.padded_length(max(1, min(int(batch), int(frames))), mesh_)
     times = start + np.arange(int(frames)) / float(fps)
     padded = np.concatenate([times, np.full((-len(times)) % batch, times[-1])])
 
-    def frame(t):
+    def frame(t, _shared):
         if hasattr(shader, "render_scene"):  # a multi-pass effect draws its own scene
             return shader.render_scene(size, params=params, mesh=mesh, time=t)
         return render(shader, mesh, camera, size, params, time=t, **kw)
@@ -56,9 +64,7 @@ def animate(
     # that run every chunk) render their batch frame after frame inside the jit.
     sequential = bool(getattr(shader, "sequential_frames", False))
 
-    @jax.jit
-    def run(ts):
-        return jax.lax.map(frame, ts) if sequential else jax.vmap(frame)(ts)
+    run = _shard.runner(frame, mesh_, sequential)
 
     out = []
     chunks = range(0, len(padded), batch)
@@ -67,5 +73,5 @@ def animate(
 
         chunks = tqdm(chunks, desc="animate", unit="batch", total=len(padded) // batch)
     for i in chunks:
-        out.append(np.asarray(run(jnp.asarray(padded[i : i + batch], jnp.float32))))
+        out.append(_shard.gather(run(padded[i : i + batch].astype(np.float32))))
     return np.concatenate(out)[: len(times)]
