@@ -16,38 +16,23 @@ from __future__ import annotations
 
 import base64
 import io
-import os
-import shutil
 
 import numpy as np
 import pytest
+from browser import CHROMIUM, require
 
 import jaxshade as js
 from jaxshade import effects
 from jaxshade._cli import main
 
 
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 SIZE = (32, 32)
 TOL = 4e-2  # per channel (8-bit canvas and textures, SwiftShader)
 FRACTION = 0.06
 MULTI_PASS = {"portal", "render-to-texture", "shadow-mapping"}
 
 
-def _browser_reason() -> str | None:
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        return "playwright is not installed (pip install playwright)"
-    if not os.path.exists(CHROMIUM):
-        return "chromium is not installed (apt-get install -y chromium)"
-    return None
-
-
-REASON = _browser_reason()
-if REASON and os.environ.get("JAXSHADE_REQUIRE_BROWSER") == "1":
-    raise RuntimeError(f"JAXSHADE_REQUIRE_BROWSER=1 but {REASON}")
-pytestmark = pytest.mark.skipif(REASON is not None, reason=str(REASON))
+pytestmark = require()
 
 
 @pytest.fixture(scope="module")

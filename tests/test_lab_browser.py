@@ -1,0 +1,365 @@
+"""`jaxshade lab` in a real browser: Debian's chromium driven by Playwright against the real
+server (`python -m jaxshade lab` in a subprocess on a free port), as a person uses it.
+
+The steps share one page and run in order (each one builds on the last): load
+cel-shading; drag the thickness slider and see the image change with no recompile; add
+a node and wire it into the colour; make a bad connection and see the error at the node;
+preview a node; save and reload the file and get the same image; fit one parameter to a
+target and see its slider move; share; and a request without the token is refused.
+Renders are 40x40. References are independent of the page: `jaxshade.load_shader` of
+the saved file, rendered in this process.
+
+Without chromium or playwright the tests skip, unless JAXSHADE_REQUIRE_BROWSER=1.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from browser import CHROMIUM, require
+
+import jaxshade as js
+
+
+SIZE = (40, 40)
+
+
+pytestmark = require("starlette", "uvicorn")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    return tmp_path_factory.mktemp("lab")
+
+
+@pytest.fixture(scope="module")
+def server(folder):
+    port = _free_port()
+    cmd = [sys.executable, "-m", "jaxshade", "lab", "cel-shading", "--no-browser",
+           "--folder", str(folder), "--port", str(port),
+           "--size", f"{SIZE[0]}x{SIZE[1]}"]  # fmt: skip
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=env)  # fmt: skip
+    assert proc.stdout is not None
+    url, lines, t0 = None, [], time.time()
+    while url is None and time.time() - t0 < 60:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        m = re.search(r"(http://127\.0\.0\.1:\d+/\?token=\S+)", line)
+        url = m.group(1) if m else None
+    assert url is not None, "".join(lines)
+    yield url
+    proc.send_signal(signal.SIGINT)  # Ctrl-C: a clean shutdown
+    out, _ = proc.communicate(timeout=20)
+    assert proc.returncode == 0, out
+    assert "stopped" in out
+
+
+@pytest.fixture(scope="module")
+def page(server):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(
+            executable_path=CHROMIUM,
+            headless=True,
+            args=["--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                  "--ignore-gpu-blocklist"],
+        )  # fmt: skip
+        ctx = b.new_context(viewport={"width": 1400, "height": 820})
+        pg = ctx.new_page()
+        pg.messages = []  # type: ignore[attr-defined]
+        pg.on("pageerror", lambda e: pg.messages.append(str(e)))  # type: ignore[attr-defined]
+        pg.goto(server)
+        _idle(pg)
+        yield pg
+        b.close()
+
+
+def _idle(page, timeout=90_000):
+    page.wait_for_function("window.lab && window.lab.idle() && window.lab.renders > 0",
+                           timeout=timeout)  # fmt: skip
+
+
+def _img(page, sel="#render") -> np.ndarray:
+    from PIL import Image
+
+    url = page.eval_on_selector(sel, "e => e.src")
+    raw = base64.b64decode(url.split(",", 1)[1])
+    return np.asarray(Image.open(io.BytesIO(raw)).convert("RGB"), np.float32) / 255.0
+
+
+def _gl(page) -> np.ndarray:
+    from PIL import Image
+
+    page.wait_for_function("(() => { const w = document.getElementById('gl').contentWindow;"
+                           " return w.jaxshade && w.jaxshade.ready; })()")  # fmt: skip
+    url = page.evaluate("document.getElementById('gl').contentDocument.getElementById('c')"
+                        ".toDataURL('image/png')")  # fmt: skip
+    raw = base64.b64decode(url.split(",", 1)[1])
+    return np.asarray(Image.open(io.BytesIO(raw)).convert("RGB"), np.float32) / 255.0
+
+
+def test_1_loads_cel_shading(page):
+    assert page.inner_text("#name") == "cel-shading"
+    n_doc = page.evaluate("window.lab.graph.doc.shaders[0].nodes.length")
+    assert page.evaluate("window.lab.lg._nodes.length") == n_doc + 1  # and the output node
+    names = page.eval_on_selector_all("[data-param]", "es => es.map(e => e.dataset.param)")
+    assert {"thickness", "levels", "ambient", "diffuse_color"} <= set(names)
+    assert page.get_attribute("[data-param=levels]", "type") == "number"  # integer stepper
+    assert page.get_attribute("[data-param=diffuse_color]", "type") == "color"
+    # the JAX render and the WebGL viewport (part 1's GLSL) show the same picture
+    err = np.abs(_img(page) - _gl(page)).max(-1)
+    assert np.mean(err > 0.05) < 0.06 and np.median(err) < 0.02
+
+
+def test_2_drag_thickness_slider(page):
+    before = _img(page)
+    renders = page.evaluate("window.lab.renders")
+    box = page.locator("[data-param=thickness]").bounding_box()
+    assert box is not None
+    y = box["y"] + box["height"] / 2
+    page.mouse.move(box["x"] + 4, y)
+    page.mouse.down()
+    page.mouse.move(box["x"] + box["width"] * 0.5, y, steps=4)
+    page.mouse.up()
+    page.wait_for_function(f"window.lab.renders > {renders} && window.lab.idle()")
+    value = page.evaluate("window.lab.values.thickness[0]")
+    assert value > 0.1
+    after = _img(page)
+    assert np.abs(after - before).max() > 0.3  # a thicker outline
+    assert page.evaluate("window.lab.lastRender.traces") == 1  # values never recompile
+    assert re.fullmatch(r"\d+\.\d ms", page.inner_text("#frametime"))
+    page.wait_for_timeout(100)
+    err = np.abs(after - _gl(page)).max(-1)  # the viewport followed the slider
+    assert np.mean(err > 0.05) < 0.06
+
+
+def _slot_xy(page, node_expr: str, slot: int, is_input: bool) -> tuple[float, float]:
+    """Page coordinates of a node's slot on the litegraph canvas."""
+    xy = page.evaluate(f"""(() => {{
+        const n = {node_expr}, C = window.lab.canvas;
+        const p = n.getConnectionPos({str(is_input).lower()}, {slot});
+        const q = C.ds.convertOffsetToCanvas(p);
+        const r = C.canvas.getBoundingClientRect();
+        return [r.left + q[0], r.top + q[1]];
+    }})()""")
+    return xy[0], xy[1]
+
+
+def test_3_add_a_node_and_wire_it_into_the_colour(page):
+    before = _img(page)
+    version = page.evaluate("window.lab.graph.version")
+    page.fill("#addop", "multiply")
+    page.press("#addop", "Enter")
+    page.wait_for_function(f"window.lab.graph.version > {version} && window.lab.idle()")
+    pending = page.evaluate("window.lab.graph.doc.shaders[0]['x-pending']")
+    assert [n["op"] for n in pending] == ["multiply"]  # waits for its inputs, no error
+    mid = pending[0]["id"]
+    page.fill("#addop", "const")
+    page.press("#addop", "Enter")
+    _idle(page)
+    # wire: colour -> multiply.a, const 0.5 -> multiply.b, multiply -> output colour
+    mid = page.evaluate("window.lab.graph.doc.shaders[0]['x-pending'][0].id")  # renumbered
+    page.evaluate(f"""(() => {{
+        const L = window.lab, out = L.output(), m = L.byJs({mid});
+        const link = L.lg.links[out.inputs[1].link];
+        const color = L.lg.getNodeById(link.origin_id);
+        const consts = L.lg._nodes.filter(n => n.properties.op === 'const');
+        const c = consts.reduce((a, b) => (b.properties.jsid > a.properties.jsid ? b : a));
+        c.widgets[0].value = '0.5'; c.setField('value', '0.5');
+        color.connect(0, m, 0);
+        c.connect(0, m, 1);
+    }})()""")
+    _idle(page)
+    assert page.evaluate("window.lab.error") is None, page.inner_text("#status")
+    # the multiply is complete now (renumbered after its inputs): the one feeding nothing
+    page.evaluate("window._mid = window.lab.lg._nodes.find(n => n.properties.op === 'multiply'"
+                  " && !(n.outputs[0].links || []).length).properties.jsid")  # fmt: skip
+    # the last wire with the mouse: drag from the multiply's output to the output's colour
+    page.evaluate("window.lab.canvas.ds.offset = [0, 0]; window.lab.canvas.ds.scale = 0.5;"
+                  "(() => { const m = window.lab.byJs(window._mid); m.pos = [60, 520];"
+                  " window.lab.output().pos = [300, 520]; window.lab.canvas.setDirty(true, true);"
+                  " window.lab.canvas.draw(true, true); })()")  # fmt: skip
+    x0, y0 = _slot_xy(page, "window.lab.byJs(window._mid)", 0, False)
+    x1, y1 = _slot_xy(page, "window.lab.output()", 1, True)
+    version = page.evaluate("window.lab.graph.version")
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    page.mouse.move(x1, y1, steps=6)
+    page.mouse.up()
+    page.wait_for_function(f"window.lab.graph.version > {version} && window.lab.idle()")
+    doc = page.evaluate("window.lab.graph.doc.shaders[0]")
+    col = doc["nodes"][doc["outputs"]["color"]]
+    assert col["op"] == "multiply", page.inner_text("#status")
+    assert doc["outputs"]["color"] == page.evaluate("window._mid")
+    assert "error" not in page.inner_text("#status")
+    after = _img(page)
+    changed = np.abs(after - before).max(-1) > 0.05
+    assert changed.mean() > 0.1  # the lit mesh got darker (x 0.5)
+    assert np.all(after <= before + 1.5 / 255)  # and nothing got brighter
+
+
+def test_4_bad_connection_shows_the_error_at_the_node(page):
+    version = page.evaluate("window.lab.graph.version")
+    page.evaluate("""(() => {
+        const L = window.lab, m = L.byJs(window._mid);
+        const normal = L.lg._nodes.find(n => n.properties.component === 'NORMAL');
+        normal.connect(0, m, 1);   // a vertex-stage value into a fragment-stage multiply
+    })()""")
+    page.wait_for_function("window.lab.error !== null && window.lab.idle()")
+    err = page.evaluate("window.lab.error")
+    assert err["node"] == page.evaluate("window._mid")
+    assert "interpolate" in err["error"]
+    assert page.evaluate("window.lab.byJs(window._mid).labError") == err["error"]
+    assert "interpolate" in page.inner_text("#status")
+    assert page.evaluate("window.lab.graph.version") == version  # the server kept its graph
+    page.click("#undo")  # back to the last good graph
+    page.wait_for_function("window.lab.error === null")
+    assert page.evaluate("window.lab.byJs(window._mid).labError") is None
+    # undo, redo: the history of accepted graphs (both compiled already: no wait)
+    wired = _img(page)
+    page.click("#undo")
+    page.wait_for_function(f"window.lab.graph.version > {version} && window.lab.idle()")
+    doc = page.evaluate("window.lab.graph.doc.shaders[0]")
+    assert doc["nodes"][doc["outputs"]["color"]]["op"] != "multiply"
+    assert np.abs(_img(page) - wired).max() > 0.1
+    page.click("#redo")
+    page.wait_for_function(f"window.lab.graph.version > {version + 1} && window.lab.idle()")
+    doc = page.evaluate("window.lab.graph.doc.shaders[0]")
+    assert doc["nodes"][doc["outputs"]["color"]]["op"] == "multiply"
+    np.testing.assert_array_equal(_img(page), wired)
+
+
+def test_5_preview_a_node(page):
+    page.evaluate("""(() => {
+        const L = window.lab;
+        const sat = L.lg._nodes.find(n => n.properties.op === 'saturate');
+        L.canvas.selectNodes([sat, L.byJs(window._mid)]);
+        window._sat = sat.properties.jsid;
+    })()""")
+    page.click("#preview")
+    page.wait_for_function("window.lab.previewCount > 0 && window.lab.idle()", timeout=90_000)
+    p = page.evaluate(
+        "(() => { const p = window.lab.byJs(window._sat).preview;"
+        " return {range: p.range, size: p.size, nonfinite: p.nonfinite}; })()"
+    )
+    assert p["size"] == 1 and p["nonfinite"] == 0
+    assert 0 <= p["range"][0] < p["range"][1] <= 1  # saturate: a grey ramp within [0, 1]
+    assert page.evaluate("window.lab.byJs(window._mid).preview.size") == 4
+    assert page.evaluate("window.lab.previewTraces") == 1  # both from one compiled call
+    assert "range" in page.inner_text("#bigtext")
+    big = _img(page, "#bigimg")
+    assert big.std() > 0.05  # an image, not a flat colour
+
+
+def test_6_save_and_reload_gives_the_same_image(page, folder):
+    before = _img(page)
+    page.fill("#path", "mine.jss.json")
+    page.click("#save")
+    page.wait_for_function("document.getElementById('status').textContent.startsWith('saved')")
+    saved = folder / "mine.jss.json"
+    assert saved.exists()
+    # the saved file is an ordinary shader file: jaxshade renders the lab's image from it
+    ref = np.clip(np.asarray(js.load_shader(str(saved)).render_scene(SIZE))[..., :3], 0, 1)
+    np.testing.assert_allclose(before, ref, atol=1.5 / 255)
+    # change the sliders, then load the file back
+    page.evaluate("(() => { const e = document.querySelector('[data-param=ambient]');"
+                  " e.value = 0.9; e.dispatchEvent(new Event('input')); })()")  # fmt: skip
+    _idle(page)
+    assert np.abs(_img(page) - before).max() > 0.1
+    version = page.evaluate("window.lab.graph.version")
+    page.click("#load")
+    page.wait_for_function(f"window.lab.graph.version > {version} && window.lab.idle()")
+    page.wait_for_timeout(50)
+    _idle(page)
+    np.testing.assert_array_equal(_img(page), before)
+
+
+def test_7_fit_one_parameter_moves_its_slider(page, folder, tmp_path):
+    from PIL import Image
+
+    start = page.evaluate("window.lab.values.ambient[0]")
+    want = 0.55
+    shader = js.load_shader(str(folder / "mine.jss.json"))
+    target = np.asarray(shader.render_scene(SIZE, params={"ambient": want}))
+    path = tmp_path / "target.png"
+    Image.fromarray((np.clip(target, 0, 1) * 255 + 0.5).astype(np.uint8)).save(path)
+    page.set_input_files("#target", str(path))
+    page.check("[data-fit=ambient]")
+    page.fill("#steps", "8")
+    page.click("#fitgo")
+    page.wait_for_function("window.lab.fit && window.lab.fit.state !== 'running'", timeout=120_000)
+    fit = page.evaluate("window.lab.fit")
+    assert fit["state"] == "done", fit
+    assert fit["steps"] > 0 and len(fit["losses"]) >= 1
+    got = page.evaluate("window.lab.values.ambient[0]")
+    assert abs(got - want) < abs(start - want) / 4, (start, got)
+    slider = float(page.input_value("[data-param=ambient]"))
+    assert slider == pytest.approx(got, abs=2e-3)  # the fitted value is in the slider
+    assert page.inner_text("#fitstate") == "done"
+
+
+def test_8_share_and_token(page, server):
+    page.click("#share")
+    page.wait_for_function("!document.getElementById('sharebox').hidden")
+    assert page.input_value("#snippet").startswith("<iframe")
+    assert page.get_attribute("#sharelink", "href").startswith("blob:")
+    base = server.split("?")[0]
+    # a request without the token (another page, another local user) is refused
+    bare = page.context.browser.new_context()  # type: ignore[union-attr]
+    try:
+        r = bare.request.get(base + "api/graph")
+        assert r.status == 403
+        r = bare.request.post(base + "api/render", data={"params": {}})
+        assert r.status == 403
+    finally:
+        bare.close()
+    assert not page.messages  # type: ignore[attr-defined]
+
+
+def test_9_two_tabs_stay_consistent(page, server):
+    other = page.context.new_page()  # a second tab (same cookie)
+    try:
+        other.goto(server.split("?")[0])
+        _idle(other)
+        v0 = page.evaluate("window.lab.graph.version")
+        other.fill("#addop", "sin")  # an edit in the other tab (waits for its input)
+        other.press("#addop", "Enter")
+        other.wait_for_function(f"window.lab.graph.version > {v0} && window.lab.idle()")
+        v1 = other.evaluate("window.lab.graph.version")
+        page.fill("#addop", "cos")  # this tab still holds v0: refused, then reloaded
+        page.press("#addop", "Enter")
+        page.wait_for_function(f"window.lab.graph.version === {v1} && window.lab.idle()")
+        assert "reload" in page.inner_text("#status")
+        ops = page.evaluate("window.lab.graph.doc.shaders[0]['x-pending'].map(n => n.op)")
+        assert "sin" in ops and "cos" not in ops  # the other tab's edit, not lost
+        # delete the waiting node (litegraph's remove, as the Delete key does)
+        v2 = page.evaluate("window.lab.graph.version")
+        page.evaluate("window.lab.lg.remove(window.lab.lg._nodes.find("
+                      "n => n.properties.op === 'sin'))")  # fmt: skip
+        page.wait_for_function(f"window.lab.graph.version > {v2} && window.lab.idle()")
+        ops = page.evaluate("(window.lab.graph.doc.shaders[0]['x-pending'] || []).map(n => n.op)")
+        assert "sin" not in ops
+    finally:
+        other.close()
