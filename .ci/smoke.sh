@@ -81,6 +81,8 @@ t0=$SECONDS
 jaxshade demo --out demo
 ok
 echo "demo: $((SECONDS - t0)) s"
+# .ci/run builds the documentation site's gallery from this demo
+if [ -n "${JAXSHADE_SMOKE_KEEP_DEMO:-}" ]; then cp -r demo "$JAXSHADE_SMOKE_KEEP_DEMO"; fi
 python - <<'PY'
 import os
 

@@ -20,6 +20,7 @@ if not _os.path.isdir(_os.path.join(__path__[0], "effects")) and _os.path.isfile
 from . import meshes as meshes, sl as sl  # noqa: E402
 from ._animate import animate as animate  # noqa: E402
 from ._antialias import antialias as antialias  # noqa: E402
+from ._batch import render_batch as render_batch  # noqa: E402
 from ._cache import enable_compilation_cache as enable_compilation_cache  # noqa: E402
 from ._camera import Camera as Camera  # noqa: E402
 from ._compile import Program as Program  # noqa: E402
@@ -44,6 +45,7 @@ from ._shaderfile import (  # noqa: E402
     load_shader as load_shader,
     save_shader as save_shader,
 )
+from ._shard import distributed_init as distributed_init  # noqa: E402
 from ._texture import construct_mip as construct_mip, texture as texture  # noqa: E402
 from ._vertex import (  # noqa: E402
     VertexComponent as VertexComponent,

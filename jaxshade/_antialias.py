@@ -29,6 +29,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, Float, Int
 
 from ._raster import SUBPIXEL, Rast, pixel_ndc
 
@@ -203,15 +204,15 @@ def _virtual(color, behind, h: int, w: int):
 
 
 def antialias(
-    color: jax.Array,
+    color: Float[Array, "H W C"],
     rast: Rast,
-    pos: jax.Array,
-    tri: jax.Array,
-    nbr: jax.Array | None = None,
+    pos: Float[Array, "V 4"],
+    tri: Int[Array, "T 3"],
+    nbr: Int[Array, "T 3"] | None = None,
     capacity: int | None = None,
-    behind: jax.Array | None = None,
+    behind: Float[Array, "H W C"] | None = None,
     forward: str = "blend",
-) -> jax.Array:
+) -> Float[Array, "H W C"]:
     """Blend colours across silhouette edges so the image is differentiable there.
 
     **Arguments:**

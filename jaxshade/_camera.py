@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, Float
+from numpy.typing import ArrayLike
 
 
 def _concrete(x) -> np.ndarray | None:
@@ -47,26 +49,26 @@ class Camera:
     `near`, `far` (); `ortho` a static bool.
     """
 
-    eye: jax.Array
-    target: jax.Array
-    up: jax.Array
-    fov_y: jax.Array
-    aspect: jax.Array
-    near: jax.Array
-    far: jax.Array
-    width: jax.Array
+    eye: Float[Array, "3"]
+    target: Float[Array, "3"]
+    up: Float[Array, "3"]
+    fov_y: Float[Array, ""]
+    aspect: Float[Array, ""]
+    near: Float[Array, ""]
+    far: Float[Array, ""]
+    width: Float[Array, ""]
     ortho: bool = field(default=False, metadata=dict(static=True))
 
     @classmethod
     def look_at(
         cls,
-        eye=(0.0, 0.0, 3.0),
-        target=(0.0, 0.0, 0.0),
-        up=(0.0, 1.0, 0.0),
-        fov_y: float = 45.0,
-        aspect: float = 1.0,
-        near: float = 0.1,
-        far: float = 100.0,
+        eye: Float[ArrayLike, "3"] = (0.0, 0.0, 3.0),
+        target: Float[ArrayLike, "3"] = (0.0, 0.0, 0.0),
+        up: Float[ArrayLike, "3"] = (0.0, 1.0, 0.0),
+        fov_y: Float[ArrayLike, ""] = 45.0,
+        aspect: Float[ArrayLike, ""] = 1.0,
+        near: Float[ArrayLike, ""] = 0.1,
+        far: Float[ArrayLike, ""] = 100.0,
     ) -> Camera:
         """A perspective camera at `eye` looking at `target` (`fov_y` in degrees)."""
         return cls._build(eye, target, up, fov_y, aspect, near, far, 2.0, False)
@@ -74,13 +76,13 @@ class Camera:
     @classmethod
     def orthographic(
         cls,
-        eye=(0.0, 0.0, 3.0),
-        target=(0.0, 0.0, 0.0),
-        up=(0.0, 1.0, 0.0),
-        width: float = 2.0,
-        aspect: float = 1.0,
-        near: float = 0.1,
-        far: float = 100.0,
+        eye: Float[ArrayLike, "3"] = (0.0, 0.0, 3.0),
+        target: Float[ArrayLike, "3"] = (0.0, 0.0, 0.0),
+        up: Float[ArrayLike, "3"] = (0.0, 1.0, 0.0),
+        width: Float[ArrayLike, ""] = 2.0,
+        aspect: Float[ArrayLike, ""] = 1.0,
+        near: Float[ArrayLike, ""] = 0.1,
+        far: Float[ArrayLike, ""] = 100.0,
     ) -> Camera:
         """An orthographic camera; the view volume is `width*aspect` x `width` wide."""
         return cls._build(eye, target, up, 45.0, aspect, near, far, width, True)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import html
+import json
 import os
 import sys
 import time as _time
@@ -226,7 +227,7 @@ def cmd_demo(args) -> int:
             entry["gif"] = gif
         rows.append(entry)
     _write_gallery(args.out, rows, size)
-    print(f"wrote {len(rows)} effects and index.html to {args.out}")
+    print(f"wrote {len(rows)} effects and index.html (index.json) to {args.out}")
     return 0
 
 
@@ -246,28 +247,69 @@ def _write_gallery(out: str, rows: list[dict], size) -> None:
         "figure{display:inline-block;margin:8px}</style>"
         "<h1>jaxshade demo</h1>" + "\n".join(cells)
     )
-    path = os.path.join(out, "index.html")
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        f.write(page)
-    os.replace(tmp, path)
+    # index.html for people, index.json for tools (the documentation site's gallery)
+    meta = json.dumps({"size": list(size), "effects": rows}, indent=1)
+    for fname, text in (("index.html", page), ("index.json", meta)):
+        path = os.path.join(out, fname)
+        tmp = path + ".tmp"
+        with open(tmp, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+
+
+def add_scale_out(p: argparse.ArgumentParser) -> None:
+    """`--devices N` and the `jax.distributed` options of `animate` and `fit`."""
+    g = p.add_argument_group("scale-out (docs/scale-out.md)")
+    g.add_argument(
+        "--devices",
+        type=int,
+        metavar="N",
+        help="shard over the first N devices of jax.devices() (default: all)",
+    )
+    g.add_argument(
+        "--coordinator",
+        metavar="HOST:PORT",
+        help="join a jax.distributed run whose process 0 listens here",
+    )
+    g.add_argument("--num-processes", type=int, metavar="N", help="processes in the run")
+    g.add_argument("--process-id", type=int, metavar="I",
+                   help="this process's index, 0 .. N-1 (0 writes the outputs)")  # fmt: skip
+
+
+def scale_out(args) -> bool:
+    """Join the `jax.distributed` run that `args` names, if any (before any JAX work).
+    Returns whether this process writes the outputs (process 0, or no run)."""
+    dist = (args.coordinator, args.num_processes, args.process_id)
+    if all(v is None for v in dist):
+        return True
+    if any(v is None for v in dist):
+        raise UsageError("--coordinator, --num-processes and --process-id go together")
+    from ._shard import distributed_init
+
+    distributed_init(*dist)
+    return args.process_id == 0
 
 
 def cmd_animate(args) -> int:
     from ._animate import animate
     from ._image import save_gif
 
+    writer = scale_out(args)  # before anything touches JAX
     effect = _get_effect(args.effect)
     size = _parse_size(args.size)
     params = _parse_params(args.param, effect)
     mesh = _mesh(args.mesh, effect)
-    frames = animate(effect, mesh, size=size, frames=args.frames, fps=args.fps, params=params)
+    frames = animate(effect, mesh, size=size, frames=args.frames, fps=args.fps, params=params,
+                     devices=args.devices)  # fmt: skip
+    if not writer:  # every process has every frame; process 0 writes them
+        return 0
     save_gif(frames, args.output, fps=args.fps)
     print(f"wrote {args.output} ({args.frames} frames at {args.fps} fps)")
     return 0
 
 
 def cmd_fit(args) -> int:
+    args.writer = scale_out(args)  # before anything touches JAX; process 0 writes
     from jaxshade import fit
 
     return fit.cli_main(args, _get_effect, _parse_size, _parse_params, _mesh)
@@ -305,6 +347,58 @@ def cmd_share(args) -> int:
     print(f"wrote {args.output} ({size[0]}x{size[1]}, {args.effect}); embed it with:")
     print(snippet)
     return 0
+
+
+def cmd_lab(args) -> int:
+    """`jaxshade lab [EFFECT|FILE]`: the visual ShaderLab on 127.0.0.1 (the `lab` extra)."""
+    from ._errors import JaxshadeError
+
+    try:
+        from .lab import serve
+    except JaxshadeError as e:  # the `lab` extra is missing: say which and how to install
+        raise UsageError(str(e)) from None
+
+    spec = args.effect
+    if _is_shader_file(spec) and not os.path.isfile(spec):
+        raise UsageError(f"shader file {spec!r} does not exist")
+    if not _is_shader_file(spec):
+        _get_effect(spec)  # unknown names exit 2 with the list
+    return serve(spec, folder=args.folder, port=args.port, size=_parse_size(args.size),
+                 open_browser=not args.no_browser)  # fmt: skip
+
+
+def _docs_config() -> str | None:
+    """mkdocs.yml of the source tree this package runs from (or of the working folder)."""
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    for folder in (here, os.getcwd()):
+        path = os.path.join(folder, "mkdocs.yml")
+        if os.path.isfile(path) and os.path.isfile(os.path.join(folder, "docs", "hooks.py")):
+            return path
+    return None
+
+
+def cmd_docs(args) -> int:
+    """`jaxshade docs [--build DIR]`: serve (or build) the documentation site with mkdocs."""
+    import importlib.util
+    import subprocess
+
+    missing = [m for m in ("mkdocs", "material", "mkdocstrings_handlers.python")
+               if importlib.util.find_spec(m.split(".")[0]) is None]  # fmt: skip
+    if missing:
+        print('jaxshade docs: needs mkdocs-material and mkdocstrings: pip install "jaxshade[docs]"',
+              file=sys.stderr)  # fmt: skip
+        return 2
+    config = _docs_config()
+    if config is None:
+        print("jaxshade docs: the site's sources (mkdocs.yml, docs/) are in the source tree and "
+              "the sdist, not in the wheel: run this from a checkout", file=sys.stderr)  # fmt: skip
+        return 2
+    cmd = [sys.executable, "-m", "mkdocs"]
+    if args.build:
+        cmd += ["build", "--strict", "-f", config, "-d", os.path.abspath(args.build)]
+    else:
+        cmd += ["serve", "-f", config, "-a", f"127.0.0.1:{args.port}"]
+    return subprocess.call(cmd, env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
 
 
 def cmd_bench(args) -> int:
@@ -359,6 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--mesh")
     a.add_argument("--size", default="192x192")
     a.add_argument("--param", action="append", metavar="NAME=VALUE")
+    add_scale_out(a)
 
     f = sub.add_parser("fit", help="fit effect parameters to a target image")
     f.add_argument("effect")
@@ -370,13 +465,15 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--max-steps", type=int, default=100)
     f.add_argument("--report", help="write a report PNG here")
     f.add_argument(
-        "--pyramid", default="1", metavar="K",
-        help="coarse-to-fine levels: an integer >= 1, or 'auto' (down to about 12 pixels)",
+        "--pyramid", default="auto", metavar="K",
+        help="coarse-to-fine levels: an integer >= 1, or 'auto' (the default: down to "
+             "about 12 pixels)",
     )  # fmt: skip
     f.add_argument(
         "--supersample", type=int, default=1, metavar="N",
         help="render N x N samples per pixel, box-filtered (smoother edge gradients)",
     )  # fmt: skip
+    add_scale_out(f)
 
     x = sub.add_parser("export", help="export an effect's shaders as GLSL (--glsl DIR)")
     x.add_argument("effect")
@@ -392,6 +489,19 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--param", action="append", metavar="NAME=VALUE")
     sh.add_argument("--time", type=float, default=None, help="start time, seconds")
     sh.add_argument("--controls", action="store_true", help="a slider per scalar parameter")
+
+    lb = sub.add_parser(
+        "lab", help="the visual ShaderLab: a local web app (node graph, previews, fit)"
+    )
+    lb.add_argument("effect", nargs="?", default="cel-shading", help="an effect or FILE.jss.json")
+    lb.add_argument("--port", type=int, default=0, help="port on 127.0.0.1 (default: a free one)")
+    lb.add_argument("--no-browser", action="store_true", help="print the URL, open no browser")
+    lb.add_argument("--folder", default=".", help="the working folder (save/load stay inside)")
+    lb.add_argument("--size", default="128x128", help="WxH of the lab's renders")
+
+    dc = sub.add_parser("docs", help="serve the documentation site locally (mkdocs)")
+    dc.add_argument("--build", metavar="DIR", help="build the site into DIR instead (strict)")
+    dc.add_argument("--port", type=int, default=8000)
 
     b = sub.add_parser("bench", help="jit benchmarks against OpenGL (llvmpipe)")
     b.add_argument("--quick", action="store_true", help="small sizes, under 2 minutes")
@@ -409,7 +519,9 @@ COMMANDS = {
     "fit": cmd_fit,
     "export": cmd_export,
     "share": cmd_share,
+    "docs": cmd_docs,
     "bench": cmd_bench,
+    "lab": cmd_lab,
 }
 
 

@@ -21,6 +21,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Float, Int
 from numpy.typing import ArrayLike
 
 from ._vertex import VertexComponent, VertexStream, arrays_from_streams
@@ -224,21 +225,21 @@ class Mesh:
             expected shape), an index out of range, or a reserved attribute name.
     """
 
-    positions: Array
-    triangles: Array
-    normals: Array | None
-    uvs: Array | None
-    colors: Array | None
-    attributes: Mapping[str, Array]
+    positions: Float[Array, "V 3"]
+    triangles: Int[Array, "T 3"]
+    normals: Float[Array, "V 3"] | None
+    uvs: Float[Array, "V 2"] | None
+    colors: Float[Array, "V c"] | None
+    attributes: Mapping[str, Float[Array, "V k"]]
 
     def __init__(
         self,
-        positions: ArrayLike,
-        triangles: ArrayLike,
-        normals: ArrayLike | None = None,
-        uvs: ArrayLike | None = None,
-        colors: ArrayLike | None = None,
-        attributes: Mapping[str, ArrayLike] | None = None,
+        positions: Float[ArrayLike, "V 3"],
+        triangles: Int[ArrayLike, "T 3"],
+        normals: Float[ArrayLike, "V 3"] | None = None,
+        uvs: Float[ArrayLike, "V 2"] | None = None,
+        colors: Float[ArrayLike, "V c"] | None = None,
+        attributes: Mapping[str, Float[ArrayLike, "V k"]] | None = None,
     ) -> None:
         self.positions = _check_positions(positions)
         v = self.positions.shape[0]

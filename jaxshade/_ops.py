@@ -122,15 +122,16 @@ def result_size(op: str, nodes: tuple[Node, ...], attrs: tuple, site: str) -> in
 # Public graph-building functions
 
 
-def _unary(op: str):
+def _unary(op: str, doc: str):
     def f(x) -> Value:
         return make(op, (x,), site=user_site())
 
-    f.__name__ = op
+    f.__name__ = f.__qualname__ = op
+    f.__doc__ = doc
     return f
 
 
-def _variadic(op: str):
+def _variadic(op: str, doc: str):
     def f(a, b, *more) -> Value:
         site = user_site()
         out = make(op, (a, b), site=site)
@@ -138,67 +139,89 @@ def _variadic(op: str):
             out = make(op, (out, m), site=site)
         return out
 
-    f.__name__ = op
+    f.__name__ = f.__qualname__ = op
+    f.__doc__ = doc
     return f
 
 
-def _binary(op: str):
+def _binary(op: str, doc: str):
     def f(a, b) -> Value:
         return make(op, (a, b), site=user_site())
 
-    f.__name__ = op
+    f.__name__ = f.__qualname__ = op
+    f.__doc__ = doc
     return f
 
 
-negate = _unary("negate")
-reciprocal = _unary("reciprocal")
-fractional = _unary("fractional")
-floor = _unary("floor")
-ceil = _unary("ceil")
-absolute = _unary("absolute")
-sign = _unary("sign")
-saturate = _unary("saturate")
-exp = _unary("exp")
-exp2 = _unary("exp2")
-log = _unary("log")
-log2 = _unary("log2")
-sqrt = _unary("sqrt")
-rsqrt = _unary("rsqrt")
-sin = _unary("sin")
-cos = _unary("cos")
-tan = _unary("tan")
-asin = _unary("asin")
-acos = _unary("acos")
-atan = _unary("atan")
-logical_not = _unary("logical_not")
-add = _variadic("add")
-multiply = _variadic("multiply")
-min = _variadic("min")  # noqa: A001  (Minko's name)
-max = _variadic("max")  # noqa: A001
-logical_and = _variadic("logical_and")
-logical_or = _variadic("logical_or")
-subtract = _binary("subtract")
-divide = _binary("divide")
-power = _binary("power")
-modulo = _binary("modulo")
-atan2 = _binary("atan2")
-less_than = _binary("less_than")
-greater_equal = _binary("greater_equal")
-greater_than = _binary("greater_than")
-less_equal = _binary("less_equal")
-equal = _binary("equal")
-not_equal = _binary("not_equal")
-dot_product2 = _binary("dot_product2")
-dot_product3 = _binary("dot_product3")
-dot_product4 = _binary("dot_product4")
-cross_product = _binary("cross_product")
-reflect = _binary("reflect")
-multiply4x4 = _binary("multiply4x4")
-multiply3x3 = _binary("multiply3x3")
-normalize = _unary("normalize")
-length = _unary("length")
-pack = _unary("pack")
-unpack = _unary("unpack")
+negate = _unary("negate", "−x, component-wise.")
+reciprocal = _unary("reciprocal", "1/x, component-wise.")
+fractional = _unary(
+    "fractional",
+    "x − floor(x), component-wise (a step op: exact value, smooth surrogate derivative).",
+)
+floor = _unary("floor", "The largest integer ≤ x, component-wise (a step op).")
+ceil = _unary("ceil", "The smallest integer ≥ x, component-wise (a step op).")
+absolute = _unary("absolute", "|x|, component-wise.")
+sign = _unary("sign", "−1, 0 or 1 by the sign of x, component-wise (a step op).")
+saturate = _unary("saturate", "x clamped to [0, 1], component-wise.")
+exp = _unary("exp", "eˣ, component-wise.")
+exp2 = _unary("exp2", "2ˣ, component-wise.")
+log = _unary("log", "The natural logarithm, component-wise.")
+log2 = _unary("log2", "The base-2 logarithm, component-wise.")
+sqrt = _unary("sqrt", "√x, component-wise.")
+rsqrt = _unary("rsqrt", "1/√x, component-wise.")
+sin = _unary("sin", "Sine (radians), component-wise.")
+cos = _unary("cos", "Cosine (radians), component-wise.")
+tan = _unary("tan", "Tangent (radians), component-wise.")
+asin = _unary("asin", "Arc sine, component-wise (exact, not Minko's Newton approximation).")
+acos = _unary("acos", "Arc cosine, component-wise (exact, not Minko's Newton approximation).")
+atan = _unary("atan", "Arc tangent, component-wise.")
+logical_not = _unary("logical_not", "1 where x is 0, else 0 (Minko's `not`).")
+add = _variadic("add", "a + b (+ more…), component-wise; a scalar broadcasts.")
+multiply = _variadic("multiply", "a · b (· more…), component-wise; a scalar broadcasts.")
+min = _variadic("min", "The smallest of the arguments, component-wise.")  # noqa: A001  (Minko's name)
+max = _variadic("max", "The largest of the arguments, component-wise.")  # noqa: A001
+logical_and = _variadic(
+    "logical_and", "1 where every argument is non-zero, else 0 (Minko's `and`)."
+)
+logical_or = _variadic("logical_or", "1 where any argument is non-zero, else 0 (Minko's `or`).")
+subtract = _binary("subtract", "a − b, component-wise; a scalar broadcasts.")
+divide = _binary("divide", "a / b, component-wise; a scalar broadcasts.")
+power = _binary("power", "aᵇ, component-wise.")
+modulo = _binary("modulo", "a − b·floor(a/b), component-wise (a step op).")
+atan2 = _binary(
+    "atan2", "The angle of the point (b, a) = atan(a/b) with the quadrant, component-wise."
+)
+less_than = _binary("less_than", "1 where a < b, else 0, component-wise (a step op; AGAL `slt`).")
+greater_equal = _binary(
+    "greater_equal", "1 where a ≥ b, else 0, component-wise (a step op; AGAL `sge`)."
+)
+greater_than = _binary("greater_than", "1 where a > b, else 0, component-wise (a step op).")
+less_equal = _binary("less_equal", "1 where a ≤ b, else 0, component-wise (a step op).")
+equal = _binary("equal", "1 where a == b, else 0, component-wise (no derivative).")
+not_equal = _binary("not_equal", "1 where a != b, else 0, component-wise (no derivative).")
+dot_product2 = _binary("dot_product2", "The dot product of two float2 (a float1).")
+dot_product3 = _binary(
+    "dot_product3", "The dot product of the first three components (a float1; AGAL `dp3`)."
+)
+dot_product4 = _binary("dot_product4", "The dot product of two float4 (a float1; AGAL `dp4`).")
+cross_product = _binary("cross_product", "The cross product of two float3.")
+reflect = _binary("reflect", "a − 2(a·b)·b: `a` reflected about the unit normal `b`.")
+multiply4x4 = _binary(
+    "multiply4x4",
+    "The float4 `a` transformed by the 4x4 matrix `b` (Minko's vector × matrix; AGAL `m44`).",
+)
+multiply3x3 = _binary(
+    "multiply3x3", "The float3 `a` transformed by the upper 3x3 of the matrix `b` (AGAL `m33`)."
+)
+normalize = _unary("normalize", "x / |x| (a zero vector stays zero, with a finite derivative).")
+length = _unary("length", "|x| = √(x·x), a float1.")
+pack = _unary(
+    "pack", "A [0, 1] scalar packed into an RGBA float4 of base-256 digits (Minko 2's `pack`)."
+)
+unpack = _unary(
+    "unpack", "The scalar of an RGBA float4 written by `pack` (a dot product with 256⁻ᵏ)."
+)
 
 
 def clamp(v, lo, hi) -> Value:
@@ -468,6 +491,37 @@ BUILTIN_NODES: dict[str, Node] = {
     "vertex_index": _builtin("vertex_index", 1, VERTEX),
     **{n: _builtin(n, s, UNIFORM) for n, s in UNIFORM_BUILTINS.items()},
     **{n: _builtin(n, s, FRAGMENT) for n, s in FRAGMENT_BUILTINS.items()},
+}
+
+
+# What each built-in input is (the language reference prints this table; a built-in
+# without a line here fails the documentation build).
+BUILTIN_DOCS = {
+    "vertex_position": "float4 (x, y, z, 1): the vertex's local position (XYZ).",
+    "vertex_xy": "float2: the vertex's XY component.",
+    "vertex_normal": "float3: the vertex's normal (NORMAL).",
+    "vertex_uv": "float2: the vertex's texture coordinates (UV).",
+    "vertex_rgb": "float3: the vertex's colour (RGB).",
+    "vertex_rgba": "float4: the vertex's colour with alpha (RGBA).",
+    "vertex_index": "float1: the index of the vertex in the mesh (vertex stage).",
+    "local_to_screen_matrix": "4x4: local (model) space to clip space (projection · view · model).",
+    "local_to_world_matrix": "4x4: the mesh's `transform`, local to world.",
+    "world_to_local_matrix": "4x4: the inverse of `local_to_world_matrix`.",
+    "world_to_screen_matrix": "4x4: world to clip space (projection · view).",
+    "world_to_view_matrix": "4x4: world to the camera's view space.",
+    "local_to_view_matrix": "4x4: local to view space.",
+    "projection_matrix": "4x4: view to clip space (OpenGL's perspective).",
+    "camera_position": "float4: the camera's eye in world space (w = 1).",
+    "camera_local_position": "float4: the camera's eye in the mesh's local space (w = 1).",
+    "camera_direction": "float3: the unit direction the camera looks along, in world space.",
+    "camera_near": "float1: the near clip distance.",
+    "camera_far": "float1: the far clip distance.",
+    "viewport_size": "float2: (W, H) of the image in pixels.",
+    "time": "float1: the scene's time in seconds (`render(time=...)`, `animate`).",
+    "fragment_position": "float4 (x, y, z, 1/w) in window coordinates (GLSL's gl_FragCoord);"
+    " fragment stage.",
+    "edge_distance": "float3: window-pixel distance to each of the triangle's three edge lines;"
+    " fragment stage (single-pass wireframe).",
 }
 
 

@@ -20,6 +20,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._cache import ensure_default_cache
 from ._camera import Camera
@@ -28,7 +29,10 @@ from ._render import (
     _check_textures,
     _Draw,
     _program,
+    _xp,
     check_params,
+    check_rgba,
+    check_transform,
     draw_into,
     mesh_inputs,
     mesh_topology,
@@ -150,24 +154,15 @@ def render_passes(
         tex = _check_textures(tuple(user_tex), user_tex)
         attrs, tri = mesh_inputs(prog, p.mesh)
         cam = Camera.look_at() if p.camera is None else p.camera
-        xf = jnp.eye(4) if p.transform is None else jnp.asarray(p.transform, jnp.float32)
-        clear = _rgba(p.clear, f"{p.label}: `clear`")
+        xf = check_transform(p.transform)
+        clear = check_rgba(p.clear, f"{p.label}: `clear`")
         statics.append((prog, tsize, st, p.target, tuple(sorted(src.items()))))
         nbr = mesh_topology(p.mesh) if st.antialias != "off" else None
         dyn.append((check_params(prog, p.params), attrs, tri, cam, tex, xf, clear, nbr))
-    bg = _rgba(background, "`background`")
+    bg = check_rgba(background, "`background`")
     screen, targets = _passes_jit(tuple(statics), (w_img, h_img), dyn, bg,
-                                  jnp.asarray(time, jnp.float32))  # fmt: skip
+                                  _xp(time).asarray(time, np.float32))  # fmt: skip
     return (screen, targets) if return_targets else screen
-
-
-def _rgba(x, what: str) -> jax.Array:
-    arr = jnp.asarray(x, jnp.float32)
-    if arr.shape == (3,):
-        arr = jnp.concatenate([arr, jnp.ones((1,))])
-    if arr.shape != (4,):
-        raise ValueError(f"{what} must be RGBA (4 numbers), got shape {arr.shape}")
-    return arr
 
 
 def _as_texture(depth: jax.Array) -> jax.Array:

@@ -39,6 +39,7 @@ from typing import Literal
 
 import jax
 import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
 
 
 Culling = Literal["back", "front", "none"]
@@ -61,12 +62,12 @@ class Rast:
             [0, 1); 1.0 where none.
     """
 
-    tri_id: jax.Array
-    bary: jax.Array
-    depth: jax.Array
+    tri_id: Int[Array, "H W"]
+    bary: Float[Array, "H W 3"]
+    depth: Float[Array, "H W"]
 
     @property
-    def mask(self) -> jax.Array:
+    def mask(self) -> Bool[Array, "H W"]:
         """(H, W) bool: True where a triangle covers the pixel."""
         return self.tri_id >= 0
 
@@ -314,12 +315,12 @@ def _decode(keys: jax.Array, mode: _Mode):
 
 
 def rasterize(
-    pos: jax.Array,
-    tri: jax.Array,
+    pos: Float[Array, "V 4"],
+    tri: Int[Array, "T 3"],
     size: tuple[int, int],
     *,
     culling: Culling = "back",
-    depth: jax.Array | None = None,
+    depth: Float[Array, "H W"] | None = None,
     depth_test: str = "less",
     tile: int = TILE,
     chunk: int = 8192,
@@ -341,7 +342,7 @@ def rasterize(
     - `tile`: side in pixels of the binning tiles (a performance knob).
     - `chunk`: (triangle, tile) pairs processed per loop iteration (a memory knob).
 
-    **Returns:** a [`Rast`][] with `tri_id` (H, W) int32 (-1 = background), `bary`
+    **Returns:** a [`Rast`][jaxshade.Rast] with `tri_id` (H, W) int32 (-1 = background), `bary`
     (H, W, 3) float32 and `depth` (H, W) float32. Row 0 of each image is the top.
 
     The result is not differentiable (which triangle covers a pixel is a discrete
@@ -478,7 +479,9 @@ def pixel_ndc(size: tuple[int, int]) -> jax.Array:
     return jnp.stack(jnp.broadcast_arrays(x[None, :], y[:, None]), axis=-1)
 
 
-def barycentrics(pos: jax.Array, tri: jax.Array, tri_id: jax.Array) -> jax.Array:
+def barycentrics(
+    pos: Float[Array, "V 4"], tri: Int[Array, "T 3"], tri_id: Int[Array, "H W"]
+) -> Float[Array, "H W 3"]:
     """Perspective-correct barycentrics at each pixel centre, differentiable in `pos`.
 
     **Arguments:**

@@ -20,6 +20,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, Float
+from numpy.typing import ArrayLike
 
 from ._antialias import antialias, neighbours
 from ._cache import ensure_default_cache
@@ -48,8 +50,20 @@ from ._texture import construct_mip, texture
 TRACES = {"render": 0}  # incremented each time the draw is traced (tests count retraces)
 
 
-def check_params(prog: Program, params: Mapping[str, Any] | None) -> dict[str, jax.Array]:
-    """Validate `params` against the program; return {name: flat float32 array} for all."""
+def _xp(*xs):
+    """NumPy for concrete host data, jax.numpy as soon as one input is a JAX array.
+
+    Argument preparation runs eagerly before the compiled draw: each jax.numpy op there
+    compiles and dispatches a small XLA computation of its own (about 1.3 s of a new
+    process's first render went to that), while NumPy costs microseconds. JAX arrays
+    (tracers under grad, vmap or jit included) keep jax.numpy, so they stay on their
+    device and differentiable."""
+    return jnp if any(isinstance(x, jax.Array) for x in xs) else np
+
+
+def check_params(prog: Program, params: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Validate `params` against the program; return {name: flat float32 array} for all
+    (NumPy for host values, JAX arrays as given: see `_xp`)."""
     infos = {p.name: p for p in prog.params}
     given = {}
     for raw, value in (params or {}).items():
@@ -61,10 +75,10 @@ def check_params(prog: Program, params: Mapping[str, Any] | None) -> dict[str, j
     out = {}
     for name, info in infos.items():
         if name not in given:
-            out[name] = jnp.asarray(np.array(info.default, np.float32))
+            out[name] = np.array(info.default, np.float32)
             continue
         try:
-            arr = jnp.asarray(given[name], jnp.float32)
+            arr = _xp(given[name]).asarray(given[name], np.float32)
         except (TypeError, ValueError):
             raise ValueError(
                 f"parameter {name!r} must be numbers of shape {info.shape or '()'}, "
@@ -94,7 +108,8 @@ def _check_textures(needed: tuple[str, ...], textures: Mapping[str, Any] | None)
         )
     out = {}
     for name, tex in textures.items():
-        arr = jnp.asarray(tex, jnp.float32)
+        xp = _xp(tex)
+        arr = xp.asarray(tex, np.float32)
         if arr.ndim == 2:
             arr = arr[..., None]
         if arr.ndim != 3 or not 1 <= arr.shape[-1] <= 4 or 0 in arr.shape:
@@ -102,11 +117,11 @@ def _check_textures(needed: tuple[str, ...], textures: Mapping[str, Any] | None)
                 f"texture {name!r} must have shape (H, W, C) with C in 1..4, got {arr.shape}"
             )
         if arr.shape[-1] == 1:
-            arr = jnp.concatenate([arr, arr, arr, jnp.ones_like(arr)], axis=-1)
+            arr = xp.concatenate([arr, arr, arr, xp.ones_like(arr)], axis=-1)
         elif arr.shape[-1] == 2:
-            arr = jnp.concatenate([arr[..., :1]] * 3 + [arr[..., 1:]], axis=-1)
+            arr = xp.concatenate([arr[..., :1]] * 3 + [arr[..., 1:]], axis=-1)
         elif arr.shape[-1] == 3:
-            arr = jnp.concatenate([arr, jnp.ones_like(arr[..., :1])], axis=-1)
+            arr = xp.concatenate([arr, xp.ones_like(arr[..., :1])], axis=-1)
         out[name] = arr
     return out
 
@@ -126,7 +141,7 @@ def size_class(n: int) -> int:
     return c
 
 
-def pad_mesh(attrs: dict[str, jax.Array], tri: jax.Array):
+def pad_mesh(attrs: dict[str, Any], tri: Any) -> tuple[dict[str, Any], Any]:
     """`attrs` {component: (V, k)} and `tri` (T, 3) padded to their size classes.
 
     Padded vertices repeat the last vertex (finite values: nothing NaN reaches a
@@ -136,13 +151,15 @@ def pad_mesh(attrs: dict[str, jax.Array], tri: jax.Array):
     n_tri = tri.shape[0]
     pv, pt = size_class(n_vert) - n_vert, size_class(n_tri) - n_tri
     if n_vert and pv:
-        attrs = {k: jnp.concatenate([a, jnp.repeat(a[-1:], pv, axis=0)]) for k, a in attrs.items()}
+        attrs = {
+            k: _xp(a).concatenate([a, _xp(a).repeat(a[-1:], pv, axis=0)]) for k, a in attrs.items()
+        }
     if n_tri and pt:
-        tri = jnp.concatenate([tri, jnp.zeros((pt, 3), tri.dtype)])
+        tri = _xp(tri).concatenate([tri, _xp(tri).zeros((pt, 3), tri.dtype)])
     return attrs, tri
 
 
-def mesh_inputs(prog: Program, mesh, pad: bool = True) -> tuple[dict[str, jax.Array], jax.Array]:
+def mesh_inputs(prog: Program, mesh, pad: bool = True) -> tuple[dict[str, Any], Any]:
     """The vertex attributes the program reads, {component: (V', k)}, and triangles
     (T', 3), padded to their size classes (`pad_mesh`) unless `pad` is False."""
     for attr in ("triangles", "component", "components"):
@@ -159,10 +176,12 @@ def mesh_inputs(prog: Program, mesh, pad: bool = True) -> tuple[dict[str, jax.Ar
                 f"the shader reads vertex attribute {name!r} but the mesh has only: {have}; "
                 f"give the mesh that component (e.g. Mesh(..., attributes={{{name!r}: ...}}))"
             )
-        attrs[name] = jnp.asarray(mesh.component(name), jnp.float32)
+        a = mesh.component(name)
+        attrs[name] = _xp(a).asarray(a, np.float32)
     if not attrs:  # the vertex count must still be known
-        attrs["XYZ"] = jnp.asarray(mesh.component("XYZ"), jnp.float32)
-    tri = jnp.asarray(mesh.triangles, jnp.int32)
+        a = mesh.component("XYZ")
+        attrs["XYZ"] = _xp(a).asarray(a, np.float32)
+    tri = _xp(mesh.triangles).asarray(mesh.triangles, np.int32)
     return pad_mesh(attrs, tri) if pad else (attrs, tri)
 
 
@@ -187,7 +206,7 @@ def mesh_topology(mesh) -> Any:
     return nbr
 
 
-def _builtins(cam: Camera, transform: jax.Array, size, time) -> dict[str, jax.Array]:
+def _builtins(cam: Camera, transform: Any, size, time) -> dict[str, jax.Array]:
     model = transform
     view = cam.view_matrix()
     proj = cam.projection_matrix()
@@ -296,6 +315,7 @@ class _Draw:
                  time, transform, nbr=None):  # fmt: skip
         TRACES["render"] += 1
         self.nbr = nbr  # (T, 3) mesh topology for antialiasing, or None
+        tri = jnp.asarray(tri)  # traced inside the jit; NumPy only when built eagerly (tests)
         self.prog, self.size, self.st, self.tri, self.textures = prog, size, states, tri, textures
         self.uni = eval_uniforms(prog, params, _builtins(cam, transform, size, time))
         n_vert = next(iter(attrs.values())).shape[0]
@@ -575,14 +595,14 @@ def render(
     camera: Camera | None = None,
     size: tuple[int, int] = (256, 256),
     params: Mapping[str, Any] | None = None,
-    textures: Mapping[str, Any] | None = None,
-    background=(0.0, 0.0, 0.0, 1.0),
+    textures: Mapping[str, Float[ArrayLike, "h w c"]] | None = None,
+    background: Float[ArrayLike, "4"] = (0.0, 0.0, 0.0, 1.0),
     *,
-    time=0.0,
-    transform=None,
+    time: Float[ArrayLike, ""] = 0.0,
+    transform: Float[ArrayLike, "4 4"] | None = None,
     culling: str | None = None,
     antialias: bool | str = True,
-) -> jax.Array:
+) -> Float[Array, "H W 4"]:
     """Render `mesh` with `shader` seen by `camera` into an (H, W, 4) float32 image.
 
     **Arguments:**
@@ -610,6 +630,18 @@ def render(
 
     **Returns:** (H, W, 4) float32 RGBA, row 0 at the top.
     """
+    args = render_args(shader, mesh, camera, size, params, textures, background, time,
+                       transform, culling, antialias)  # fmt: skip
+    return _render_jit(*args)
+
+
+def render_args(shader, mesh, camera, size, params, textures, background, time, transform,
+                culling, antialias) -> tuple:  # fmt: skip
+    """`render`'s arguments validated into those of the compiled draw `_render_impl`:
+    (prog, (W, H), states, params {name: flat float32}, attrs {component: (V', k)},
+    triangles (T', 3) int32, camera, textures {name: (H, W, 4)}, background (4,),
+    time (), transform (4, 4), edge neighbours (T', 3) int32 or None). The first three
+    are static; `render_batch` gives the rest a batch axis where they vary."""
     ensure_default_cache()
     prog = _program(shader)
     w_img, h_img = check_size(size)
@@ -622,20 +654,33 @@ def render(
     pvals = check_params(prog, params)
     tex = _check_textures(prog.textures, textures)
     attrs, tri = mesh_inputs(prog, mesh)
-    bg = jnp.asarray(background, jnp.float32)
-    if bg.shape == (3,):
-        bg = jnp.concatenate([bg, jnp.ones((1,))])
-    if bg.shape != (4,):
-        raise ValueError(f"`background` must be RGBA (4 numbers), got shape {bg.shape}")
-    xf = jnp.eye(4, dtype=jnp.float32) if transform is None else jnp.asarray(transform, jnp.float32)
-    if xf.shape != (4, 4):
-        raise ValueError(f"`transform` must be a (4, 4) matrix, got shape {xf.shape}")
+    bg = check_rgba(background, "`background`")
+    xf = check_transform(transform)
     states = make_states(culling=culling, antialias=antialias)
     nbr = mesh_topology(mesh) if states.antialias != "off" else None
-    return _render_jit(
+    return (
         prog, (w_img, h_img), states, pvals, attrs, tri, camera, tex, bg,
-        jnp.asarray(time, jnp.float32), xf, nbr,
+        _xp(time).asarray(time, np.float32), xf, nbr,
     )  # fmt: skip
+
+
+def check_rgba(x, what: str):
+    """(4,) float32 RGBA from 4 numbers, or 3 (alpha 1); `what` names the argument."""
+    arr = _xp(x).asarray(x, np.float32)
+    if arr.shape == (3,):
+        arr = _xp(arr).concatenate([arr, np.ones((1,), np.float32)])
+    if arr.shape != (4,):
+        raise ValueError(f"{what} must be RGBA (4 numbers), got shape {arr.shape}")
+    return arr
+
+
+def check_transform(transform):
+    """The (4, 4) float32 local-to-world matrix (identity for None), checked."""
+    xf = np.eye(4, dtype=np.float32) if transform is None else transform
+    xf = _xp(xf).asarray(xf, np.float32)
+    if xf.shape != (4, 4):
+        raise ValueError(f"`transform` must be a (4, 4) matrix, got shape {xf.shape}")
+    return xf
 
 
 def evaluate_vertices(
@@ -650,7 +695,7 @@ def evaluate_vertices(
     camera = Camera.look_at() if camera is None else camera
     pvals = check_params(prog, params)
     attrs, _ = mesh_inputs(prog, mesh, pad=False)  # no draw: nothing to share compiles with
-    xf = jnp.eye(4, dtype=jnp.float32) if transform is None else jnp.asarray(transform, jnp.float32)
+    xf = check_transform(transform)
     uni = eval_uniforms(prog, pvals, _builtins(camera, xf, (1, 1), time))
     n_vert = next(iter(attrs.values())).shape[0]
     clip, vary = vertex_stage(prog, uni, attrs, n_vert)
@@ -662,7 +707,7 @@ def vertex_stage(prog: Program, uni, attrs: dict, n_vert: int):
 
     One vertex at a time under `jax.vmap`, batch on the last axis (see `jaxshade._lower`).
     """
-    soa = {k: v.T for k, v in attrs.items()}
+    soa = {k: jnp.asarray(v).T for k, v in attrs.items()}
     clip, vary = jax.vmap(lambda a, i: eval_vertex(prog, uni, a, i), in_axes=-1, out_axes=-1)(
         soa, jnp.arange(n_vert, dtype=jnp.int32)
     )

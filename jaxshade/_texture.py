@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
+from jaxtyping import Array, Float
 
 
 __all__ = ["FILTERS", "MIPS", "WRAPS", "construct_mip", "mip_shapes", "texture"]
@@ -99,7 +100,7 @@ def _downsample(level: jax.Array, new_h: int, new_w: int) -> jax.Array:
     return 0.25 * ((top[:, c0] + top[:, c1]) + (bottom[:, c0] + bottom[:, c1]))
 
 
-def construct_mip(tex: ArrayLike) -> tuple[jax.Array, ...]:
+def construct_mip(tex: Float[ArrayLike, "H W C"]) -> tuple[Float[Array, "h w C"], ...]:
     """Build the mip chain of a texture by repeated 2x2 box filtering.
 
     Args:
@@ -264,16 +265,16 @@ def _sample_mipmapped(
 
 
 def texture(
-    tex: ArrayLike,
-    uv: ArrayLike,
+    tex: Float[ArrayLike, "H W C"],
+    uv: Float[ArrayLike, "*batch 2"],
     *,
     filter: str = "linear",
     mip: str = "none",
     wrap: str = "repeat",
-    uv_da: ArrayLike | None = None,
-    mip_levels: tuple[jax.Array, ...] | None = None,
+    uv_da: Float[ArrayLike, "*batch 4"] | None = None,
+    mip_levels: tuple[Float[Array, "h w C"], ...] | None = None,
     lod_bias: float | jax.Array = 0.0,
-) -> jax.Array:
+) -> Float[Array, "*batch C"]:
     """Sample a 2-D texture at texture coordinates `uv`.
 
     Convention: `tex` row 0 is the TOP of the image. uv (0, 0) is the top-left corner of

@@ -1,5 +1,6 @@
 """The `jaxshade` command line."""
 
+import json
 import os
 
 import numpy as np
@@ -62,6 +63,9 @@ def test_demo_renders_every_effect_with_gallery(tmp_path):
         assert img.shape == (24, 24, 4) and np.all(np.isfinite(img))
     page = (out / "index.html").read_text()
     assert all(f"{name}.png" in page for name in effects.names())
+    index = json.loads((out / "index.json").read_text())  # read by the docs site's gallery
+    assert [r["name"] for r in index["effects"]] == effects.names()
+    assert all((out / r["file"]).is_file() for r in index["effects"])
 
 
 def test_animate_writes_gif(tmp_path):
