@@ -78,12 +78,16 @@ def _check_options(solver, integer_search, supersample, pyramid, max_steps, kwar
         )
 
 
-def _views_mesh(devices, n_views: int):
-    """The device mesh the views' renders shard over, or None (one device or one view)."""
+def _meshes(devices, n_views: int):
+    """(views, candidates): the device mesh the views' renders shard over (several
+    views), else the one the integer candidates' scores shard over; None for the other
+    (and for both on one device)."""
     from jaxshade import _shard
 
     mesh = _shard.device_mesh(devices)  # checks `devices` either way
-    return mesh if mesh.devices.size > 1 and n_views > 1 else None
+    if mesh.devices.size < 2:
+        return None, None
+    return (mesh, None) if n_views > 1 else (None, mesh)
 
 
 def fit(
@@ -260,6 +264,7 @@ def fit(
     from tqdm.auto import tqdm
 
     bar = tqdm(total=None, disable=not progress, unit="step", leave=False)
+    meshes = _meshes(devices, len(cameras))
     sess = _Session(
         prog,
         packing,
@@ -275,8 +280,9 @@ def fit(
         antialias_mode(render_kwargs.get("antialias", True)),
         supersample,
         bar,
-        views_mesh=_views_mesh(devices, len(cameras)),
+        views_mesh=meshes[0],
         scene=scene,
+        candidates_mesh=meshes[1],
     )
     variance = _target_variance(targets, mask_arr, channels)
     floor_loss = _floor(_shift_loss(targets, mask_arr, channels), floor)

@@ -131,6 +131,18 @@ def _scan_loss(problem: _Problem, z, data, start: int, stop: int, value):
 
 
 @eqx.filter_jit
+def _scan_sharded(problem: _Problem, z, data, start: int, stop: int, values, mesh):
+    """`_scan_loss` at each of `values` (m,) (m a multiple of the device count), the
+    candidates sharded over `mesh`'s devices: each device scores its m / D candidates
+    one after another (`lax.map`: under `vmap` the rasterizer's loops would run to the
+    slowest candidate). Returns (m,) losses."""
+    from jaxshade import _shard
+
+    one = lambda v, sh: _scan_loss(sh[0], sh[1], sh[2], start, stop, v)
+    return _shard.shard_vmap(one, values, (problem, z, data), mesh=mesh, sequential=True)
+
+
+@eqx.filter_jit
 def _solver_init(solver, fn, y, data, f_struct):
     return solver.init(fn, y, data, {}, f_struct, None, _TAGS)
 
@@ -279,11 +291,14 @@ class _Session:
         bar,
         views_mesh=None,
         scene: Scene | None = None,
+        candidates_mesh=None,
     ):
         self.prog, self.packing, self.base, self.views_of = prog, packing, base, views_of
         self.full, self.solver, self.rtol, self.atol = full, solver, rtol, atol
         self.max_steps, self.bar = max_steps, bar
         self.statics = (channels, culling, antialias, supersample, views_mesh)
+        # Devices the integer candidates' scores split over (None: one after another).
+        self.candidates_mesh = candidates_mesh
         self.scene = Scene() if scene is None else scene  # fitted scene variables
         self.history: list[float] = []
         self.render_counts: list[int] = []
@@ -337,7 +352,18 @@ class _Session:
         problem, zz = self.problem(), jnp.asarray(z)
         data = self.data(self.full if size is None else tuple(size), tf)
         # Dispatched one after another, read back together (a device need not wait).
-        out = [_scan_loss(problem, zz, data, sl.start, sl.stop, jnp.float32(v)) for v in values]
+        mesh = self.candidates_mesh
+        if mesh is not None and len(values) > 1:  # several devices: the candidates split
+            from jaxshade import _shard
+
+            n = _shard.padded_length(len(values), mesh)
+            padded = _shard.pad_batch(np.asarray(values, np.float32), n)
+            placed = _shard.place(padded, mesh, _shard.P(_shard.AXIS))  # each device its own
+            losses = _scan_sharded(problem, zz, data, sl.start, sl.stop, placed, mesh)
+            out = list(np.asarray(_shard.gather(losses))[: len(values)])
+        else:
+            out = [_scan_loss(problem, zz, data, sl.start, sl.stop, jnp.float32(v))
+                   for v in values]  # fmt: skip
         self.renders += len(out)
         return np.array([float(x) for x in out], np.float64)
 

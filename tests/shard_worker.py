@@ -63,6 +63,27 @@ def fit_views(devices=None):
                    antialias=False, devices=devices)  # fmt: skip
 
 
+def integer_fit():
+    """One view, an integer parameter: grey k / 8 (k in [1, 8]) fitted to k = 5 from 2.
+    Its integer search scores every candidate of the bounds (1..8, a full-size scan);
+    with several devices the candidates split over them (`fit._solve._scan_sharded`)."""
+    import jaxshade as js
+    from jaxshade import fit
+
+    class Grey(js.Shader):
+        def output_position(self):
+            return self.multiply4x4(self.vertex_position, self.local_to_screen_matrix)
+
+        def output_color(self):
+            k = self.get_named_parameter("k", 2, bounds=(1, 8))
+            return self.float4(self.float3(k / 8.0), 1.0)
+
+    shader, mesh = Grey(), js.meshes.quad(1.5)
+    target = np.asarray(js.render(shader, mesh, None, SIZE, {"k": 5}))
+    return fit.fit(shader, mesh, None, target, params=["k"], size=SIZE, progress=False,
+                   pyramid=1)  # fmt: skip
+
+
 def shards(x):
     return [[s.device.id, list(s.data.shape)] for s in x.addressable_shards]
 
@@ -129,6 +150,15 @@ def devices_mode(out_path: str) -> None:
         out["fit"] = {"ambient": float(r.params["ambient"]), "loss": float(r.loss),
                       "steps": int(r.steps), "success": bool(r.success),
                       "sharded_calls": calls}  # fmt: skip
+    if "--fit" in sys.argv:  # an integer search: its candidates split over the devices
+        from jaxshade.fit import _solve
+
+        scans, sharded = [], _solve._scan_sharded
+        _solve._scan_sharded = lambda *a: (scans.append(int(a[5].shape[0])), sharded(*a))[1]
+        r = integer_fit()
+        _solve._scan_sharded = sharded
+        out["integer"] = {"k": int(r.params["k"]), "loss": float(r.loss), "scans": scans,
+                          "success": bool(r.success)}  # fmt: skip
     with open(out_path, "w") as f:
         json.dump(out, f)
 

@@ -98,6 +98,16 @@ def test_fit_views_sharded_equals_single_device(four_devices, single_fit):
     np.testing.assert_allclose(r["loss"], single_fit.loss, rtol=1e-3, atol=1e-9)
 
 
+def test_integer_candidates_sharded_equal_one_device(four_devices):
+    import shard_worker
+
+    r, one = four_devices["integer"], shard_worker.integer_fit()
+    # the scans of the integer search went through shard_map, candidates padded to 4s
+    assert r["scans"] and all(n % 4 == 0 for n in r["scans"]) and max(r["scans"]) >= 8
+    assert one.params["k"] == 5 and r["k"] == 5 and r["success"] and one.success
+    np.testing.assert_allclose(r["loss"], one.loss, rtol=1e-6, atol=1e-12)
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
