@@ -248,8 +248,10 @@ def eval_uniforms(prog: Program, params: dict, builtins: dict) -> dict[int, jax.
     return env
 
 
-def _needed(prog: Program, roots: tuple[int, ...], stage: str) -> list[Instr]:
-    """Instructions of `stage` that `roots` depend on, in order."""
+def dependencies(prog: Program, roots, stage: str | None = None) -> list[int]:
+    """Sorted indices of the instructions `roots` depend on, not looking through an
+    `interpolate` into the vertex stage; with `stage`, only (and only through) that
+    stage's instructions."""
     need: set[int] = set()
     stack = list(roots)
     while stack:
@@ -257,12 +259,17 @@ def _needed(prog: Program, roots: tuple[int, ...], stage: str) -> list[Instr]:
         if i in need:
             continue
         ins = prog.instrs[i]
-        if ins.stage != stage:
+        if stage is not None and ins.stage != stage:
             continue
         need.add(i)
         if ins.op != "interpolate":
             stack.extend(ins.args)
-    return [prog.instrs[i] for i in sorted(need)]
+    return sorted(need)
+
+
+def _needed(prog: Program, roots: tuple[int, ...], stage: str) -> list[Instr]:
+    """Instructions of `stage` that `roots` depend on, in order."""
+    return [prog.instrs[i] for i in dependencies(prog, roots, stage)]
 
 
 def eval_vertex(prog: Program, uni: dict, attrs: dict, vertex_index: jax.Array):

@@ -55,7 +55,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from ._compile import Instr, Program
+from ._compile import Instr, Program, dependencies
 from ._errors import JaxshadeError
 
 
@@ -641,22 +641,10 @@ class _Emitter:
         return f"{_type(ins.size)}({', '.join(comps)})"
 
     # -- stages ---------------------------------------------------------------------
-    def needed(self, roots, stage: str) -> list[int]:
-        need: set[int] = set()
-        stack = list(roots)
-        while stack:
-            i = stack.pop()
-            if i in need:
-                continue
-            need.add(i)
-            ins = self.prog.instrs[i]
-            if ins.op != "interpolate":
-                stack.extend(ins.args)
-        return sorted(need)
-
     def emit_stage(self, st: _Stage, roots, varying_names) -> dict[int, str]:
         refs: dict[int, str] = {}
-        for i in self.needed(roots, st.name):
+        # every stage's inputs, the uniform stage's too: a GLSL stage computes them inline
+        for i in dependencies(self.prog, roots):
             ins = self.prog.instrs[i]
             t = _type(ins.size)
             if ins.op == "const":

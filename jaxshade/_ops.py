@@ -122,13 +122,18 @@ def result_size(op: str, nodes: tuple[Node, ...], attrs: tuple, site: str) -> in
 # Public graph-building functions
 
 
+def _named(f, op: str, doc: str):
+    """`f` as the public operation `op`: its name (help, tracebacks) and docstring."""
+    f.__name__ = f.__qualname__ = op
+    f.__doc__ = doc
+    return f
+
+
 def _unary(op: str, doc: str):
     def f(x) -> Value:
         return make(op, (x,), site=user_site())
 
-    f.__name__ = f.__qualname__ = op
-    f.__doc__ = doc
-    return f
+    return _named(f, op, doc)
 
 
 def _variadic(op: str, doc: str):
@@ -139,18 +144,14 @@ def _variadic(op: str, doc: str):
             out = make(op, (out, m), site=site)
         return out
 
-    f.__name__ = f.__qualname__ = op
-    f.__doc__ = doc
-    return f
+    return _named(f, op, doc)
 
 
 def _binary(op: str, doc: str):
     def f(a, b) -> Value:
         return make(op, (a, b), site=user_site())
 
-    f.__name__ = f.__qualname__ = op
-    f.__doc__ = doc
-    return f
+    return _named(f, op, doc)
 
 
 negate = _unary("negate", "−x, component-wise.")

@@ -31,6 +31,16 @@ def reason(*modules: str) -> str | None:
     return None
 
 
+# WebGL2 on SwiftShader, headless (the GPU-less machines of CI)
+ARGS = ["--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+        "--ignore-gpu-blocklist"]  # fmt: skip
+
+
+def launch(playwright):
+    """Debian's chromium, headless, through a started `sync_playwright()` instance."""
+    return playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
+
+
 def require(*modules: str):
     """The module's `pytestmark`: skip without a browser (fail under CI's flag)."""
     why = reason(*modules)

@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 import pytest
-from browser import CHROMIUM, require
+from browser import launch, require
 
 import jaxshade as js
 
@@ -80,12 +80,7 @@ def page(server):
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        b = p.chromium.launch(
-            executable_path=CHROMIUM,
-            headless=True,
-            args=["--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-                  "--ignore-gpu-blocklist"],
-        )  # fmt: skip
+        b = launch(p)
         ctx = b.new_context(viewport={"width": 1400, "height": 820})
         pg = ctx.new_page()
         pg.messages = []  # type: ignore[attr-defined]

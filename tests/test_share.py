@@ -19,7 +19,7 @@ import io
 
 import numpy as np
 import pytest
-from browser import CHROMIUM, require
+from browser import launch, require
 
 import jaxshade as js
 from jaxshade import effects
@@ -40,12 +40,7 @@ def browser():
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        b = p.chromium.launch(
-            executable_path=CHROMIUM,
-            headless=True,
-            args=["--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-                  "--ignore-gpu-blocklist"],
-        )  # fmt: skip
+        b = launch(p)
         yield b
         b.close()
 

@@ -82,9 +82,9 @@ def _int_id(v, what: str) -> int:
     return v
 
 
-def _sorted_nodes(nodes: list) -> tuple[list[dict], dict[int, int]]:
-    """The nodes in an order where inputs come first (stable: the given order where it
-    allows), and {page id: position}."""
+def _by_id(nodes: list) -> dict[int, dict]:
+    """{page id: node} of the page's node list, in its order; a node without an id gets
+    its position, written back into it so that every later step reads the same id."""
     by_id: dict[int, dict] = {}
     for k, nd in enumerate(nodes):
         if not isinstance(nd, dict):
@@ -92,7 +92,14 @@ def _sorted_nodes(nodes: list) -> tuple[list[dict], dict[int, int]]:
         i = _int_id(nd.get("id", k), f"nodes[{k}].id")
         if i in by_id:
             raise GraphError(f"node {i}: two nodes have this id", i)
+        nd["id"] = i
         by_id[i] = nd
+    return by_id
+
+
+def _sorted_nodes(by_id: dict[int, dict]) -> tuple[list[dict], dict[int, int]]:
+    """The nodes of `by_id` in an order where inputs come first (stable: the given order
+    where it allows), and {page id: position}."""
     order: list[int] = []
     state: dict[int, int] = {}  # 1: on the stack, 2: placed
     for root in by_id:
@@ -126,16 +133,9 @@ def _sorted_nodes(nodes: list) -> tuple[list[dict], dict[int, int]]:
     return [by_id[i] for i in order], pos
 
 
-def _split_pending(nodes: list) -> tuple[list, list]:
-    """(nodes whose inputs are all connected, through every node before them; the rest)."""
-    ids = {}
-    for k, nd in enumerate(nodes):
-        if not isinstance(nd, dict):
-            raise GraphError(f"nodes[{k}]: expected an object, got {type(nd).__name__}")
-        i = _int_id(nd.get("id", k), f"nodes[{k}].id")
-        if i in ids:
-            raise GraphError(f"node {i}: two nodes have this id", i)
-        ids[i] = nd
+def _split_pending(ids: dict[int, dict]) -> tuple[dict[int, dict], list]:
+    """({id: node} of the nodes whose inputs are all connected, through every node
+    before them; the list of the rest)."""
     bad = {i for i, nd in ids.items() if None in (nd.get("inputs") or [])}
     changed = True
     while changed:
@@ -144,7 +144,9 @@ def _split_pending(nodes: list) -> tuple[list, list]:
             if i not in bad and any(a in bad for a in nd.get("inputs") or []):
                 bad.add(i)
                 changed = True
-    return [nd for i, nd in ids.items() if i not in bad], [nd for i, nd in ids.items() if i in bad]
+    return {i: nd for i, nd in ids.items() if i not in bad}, [
+        nd for i, nd in ids.items() if i in bad
+    ]
 
 
 def compile_graph(doc: Any) -> tuple[dict, Any, dict[int, int]]:
@@ -165,7 +167,7 @@ def compile_graph(doc: Any) -> tuple[dict, Any, dict[int, int]]:
     sh = doc["shaders"][0]
     if not isinstance(sh, dict) or not isinstance(sh.get("nodes"), list) or not sh["nodes"]:
         raise GraphError("shaders[0] needs a non-empty 'nodes' list")
-    complete, pending = _split_pending(sh["nodes"] + list(sh.get("x-pending") or []))
+    complete, pending = _split_pending(_by_id(sh["nodes"] + list(sh.get("x-pending") or [])))
     nodes, pos = _sorted_nodes(complete)
     back = {k: i for i, k in pos.items()}
     for k, nd in enumerate(nodes):
