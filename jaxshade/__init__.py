@@ -35,6 +35,7 @@ from ._image import load_image as load_image, save_gif as save_gif, save_image a
 from ._mesh import Mesh as Mesh  # noqa: E402
 from ._meshio import load_mesh as load_mesh  # noqa: E402
 from ._obj import load_obj as load_obj  # noqa: E402
+from ._ops import parameter_name as parameter_name  # noqa: E402
 from ._passes import Pass as Pass, render_passes as render_passes  # noqa: E402
 from ._raster import Rast as Rast, barycentrics as barycentrics, rasterize as rasterize  # noqa: E402
 from ._render import evaluate_vertices as evaluate_vertices, render as render  # noqa: E402
@@ -42,10 +43,15 @@ from ._shader import Shader as Shader  # noqa: E402
 from ._shaderfile import (  # noqa: E402
     LoadedShader as LoadedShader,
     ShaderFileError as ShaderFileError,
+    effect_scene as effect_scene,
     load_shader as load_shader,
+    parse_shader as parse_shader,
     save_shader as save_shader,
+    shader_document as shader_document,
+    shader_file_format as shader_file_format,
 )
 from ._shard import distributed_init as distributed_init  # noqa: E402
+from ._share import iframe_snippet as iframe_snippet, share_page as share_page  # noqa: E402
 from ._texture import construct_mip as construct_mip, texture as texture  # noqa: E402
 from ._vertex import (  # noqa: E402
     VertexComponent as VertexComponent,

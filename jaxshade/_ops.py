@@ -384,6 +384,13 @@ def canonical_name(name: str) -> str:
     return name.strip().replace(" ", "_").replace("-", "_")
 
 
+def parameter_name(name: str) -> str:
+    """The canonical form of a parameter name, as `render`, `fit`, `Shader.parameters` and
+    shader files match names: surrounding spaces dropped, spaces and dashes read as
+    underscores (``"diffuse color"`` -> ``"diffuse_color"``)."""
+    return canonical_name(name)
+
+
 def get_named_parameter(
     name: str,
     default,

@@ -62,6 +62,7 @@ __all__ = [
     "parse_shader",
     "save_shader",
     "shader_document",
+    "shader_file_format",
 ]
 
 FORMAT = "jaxshade-shader"
@@ -109,6 +110,34 @@ assert set(_lower.SIMPLE) | set(_lower.STEPS) <= set(_ARITY)
 _BUILTIN_SIZES = {**_ops.UNIFORM_BUILTINS, **_ops.FRAGMENT_BUILTINS, "vertex_index": 1}
 _BUILTIN_KINDS = {n: UNIFORM for n in _ops.UNIFORM_BUILTINS}
 _BUILTIN_KINDS |= {n: FRAGMENT for n in _ops.FRAGMENT_BUILTINS} | {"vertex_index": VERTEX}
+
+
+def shader_file_format() -> dict:
+    """The shader-file vocabulary and limits, as data (what a graph editor such as
+    ``jaxshade lab`` builds its node types from; the loader checks files against it).
+
+    Returns a new dict:
+
+    - ``"format"``, ``"version"``: the ``format`` and newest ``version`` a file names;
+    - ``"suffix"``: ``".jss.json"``, the file name ending;
+    - ``"limits"``: {name: int} the upper bounds the loader checks (``"file_bytes"``,
+      ``"nodes"``, ``"inputs"`` per node, ...);
+    - ``"ops"``: {op: {"inputs": (lo, hi), "fields": (key, ...), "step": bool}} every op
+      a node may name (the compiler's vocabulary), its input count range, the keys a node
+      of that op carries besides ``id``, ``op`` and ``inputs``, and whether it is
+      step-like (an exact forward value with a surrogate derivative: docs/differentiability.md);
+    - ``"builtins"``: {name: components} the built-in inputs a ``builtin`` node names;
+    - ``"components"``: {name: size} the vertex components of an ``attribute`` node
+      with a fixed size (others, custom attributes, give theirs).
+    """
+    ops = {}
+    for op in OPS:
+        fields = tuple(k for k in _NODE_KEYS.get(op, ("inputs",)) if k != "inputs")
+        ops[op] = {"inputs": _ARITY[op], "fields": fields, "step": op in _ops.STEP_OPS}
+    return {"format": FORMAT, "version": VERSION, "suffix": SUFFIX, "limits": dict(LIMITS),
+            "ops": ops, "builtins": dict(_BUILTIN_SIZES),
+            "components": dict(_ops.COMPONENT_SIZES)}  # fmt: skip
+
 
 # Built-in meshes a file may name, with the arguments each takes: name -> {arg: kind}.
 # Kinds: ("int", lo, hi) or ("size",) (a positive number) or ("size2",) (a number or a pair).
@@ -352,7 +381,10 @@ def _shader_doc(shader) -> dict:
 
 
 def shader_document(shader, scene=None, *, name: str | None = None) -> dict:
-    """The JSON document (a dict) `save_shader` writes; see `save_shader`."""
+    """The JSON document (a dict of JSON values) `save_shader` writes for `shader` (a
+    `jaxshade.Shader`, a `LoadedShader` or a multi-pass effect) with the optional
+    `scene` (the dict `effect_scene` gives) and `name`; ``json.dumps`` of it is the file
+    and `parse_shader` reads it back. See `save_shader` and docs/shader-files.md."""
     shaders: list = []
     ids: dict[int, int] = {}
 
@@ -644,7 +676,14 @@ def load_shader(path) -> LoadedShader:
 
 
 def parse_shader(data: bytes | str) -> LoadedShader:
-    """`load_shader` for the text (or UTF-8 bytes) of a shader file."""
+    """`load_shader` for the text (or UTF-8 bytes) of a shader file: `data` is the JSON
+    document (`shader_document` gives it as a dict: ``json.dumps`` it). Never executes
+    anything; the same checks, limits and messages as `load_shader`.
+
+    Raises:
+        ShaderFileError (a ValueError): not a valid shader file; the message names the
+            JSON path (``shaders[0].nodes[12].inputs``) and what was expected.
+    """
     if isinstance(data, bytes | bytearray):
         if len(data) > LIMITS["file_bytes"]:
             raise _err("file", f"more than {LIMITS['file_bytes']} bytes")

@@ -4,13 +4,23 @@
 `pytest.mark.skipif` to assign to `pytestmark` when chromium, playwright or one of the
 extra `modules` (e.g. the lab's starlette) is missing, and raises instead when
 JAXSHADE_REQUIRE_BROWSER=1 (CI sets it, so a missing browser fails CI).
+`launch(playwright)` starts chromium; `lab_server(source, folder, size)` runs the real
+`python -m jaxshade lab` on a free port and yields its URL (with the token);
+`lab_page(url)` opens it and waits for the first render (`lab_idle`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import os
+import re
 import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
 
 import pytest
 
@@ -47,3 +57,65 @@ def require(*modules: str):
     if why and os.environ.get("JAXSHADE_REQUIRE_BROWSER") == "1":
         raise RuntimeError(f"JAXSHADE_REQUIRE_BROWSER=1 but {why}")
     return pytest.mark.skipif(why is not None, reason=str(why))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def lab_server(source: str, folder, size: tuple[int, int]):
+    """`python -m jaxshade lab SOURCE` in a subprocess on a free port: yields the URL it
+    prints (with the session token); on exit, Ctrl-C (SIGINT) and a check that it
+    stopped cleanly (status 0, "stopped" printed)."""
+    cmd = [sys.executable, "-m", "jaxshade", "lab", source, "--no-browser",
+           "--folder", str(folder), "--port", str(_free_port()),
+           "--size", f"{size[0]}x{size[1]}"]  # fmt: skip
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=env)  # fmt: skip
+    assert proc.stdout is not None
+    url, lines, t0 = None, [], time.time()
+    try:
+        while url is None and time.time() - t0 < 60:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            m = re.search(r"(http://127\.0\.0\.1:\d+/\?token=\S+)", line)
+            url = m.group(1) if m else None
+        assert url is not None, "".join(lines)
+        yield url
+    finally:
+        proc.send_signal(signal.SIGINT)  # Ctrl-C: a clean shutdown
+        out, _ = proc.communicate(timeout=20)
+    assert proc.returncode == 0, "".join(lines) + out
+    assert "stopped" in out
+
+
+def lab_idle(page, timeout: int = 90_000) -> None:
+    """Wait until the lab page has rendered and has no request in flight."""
+    page.wait_for_function("window.lab && window.lab.idle() && window.lab.renders > 0",
+                           timeout=timeout)  # fmt: skip
+
+
+@contextlib.contextmanager
+def lab_page(url: str):
+    """A chromium page on the lab at `url`, idle after its first render; its script
+    errors are collected in `page.messages`."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = launch(p)
+        try:
+            pg = b.new_context(viewport={"width": 1400, "height": 820}).new_page()
+            pg.messages = []  # type: ignore[attr-defined]
+            pg.on("pageerror", lambda e: pg.messages.append(str(e)))  # type: ignore[attr-defined]
+            pg.goto(url)
+            lab_idle(pg)
+            yield pg
+        finally:
+            b.close()

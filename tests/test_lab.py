@@ -232,7 +232,9 @@ def test_previews_one_compile_ranges_and_nonfinite(client, lab):
     r = client.post("/api/preview", json={"nodes": want, "params": {"ambient": 0.35}})
     assert r.status_code == 200, r.text
     out = r.json()
-    assert out["traces"] == 1
+    # the selector function (every node), then, since the sqrt is NaN somewhere and a NaN
+    # leaks into the selector's sums, the exact draws of these nodes: two compiles
+    assert out["traces"] == 2
     pv = {int(k): v for k, v in out["previews"].items()}
     assert set(pv) == set(want)
     assert pv[ambient]["range"] == pytest.approx([0.35, 0.35])  # a uniform: its value
@@ -253,10 +255,33 @@ def test_previews_one_compile_ranges_and_nonfinite(client, lab):
                                atol=1.5 / 255)  # fmt: skip
     # new values, same nodes: no new compile
     r = client.post("/api/preview", json={"nodes": want, "params": {"ambient": 0.5}})
-    assert r.json()["traces"] == 1
+    assert r.json()["traces"] == 2
     assert client.post("/api/preview", json={"nodes": "x"}).status_code == 400
     r = client.post("/api/graph", json={"version": g2["version"], "doc": g["doc"]})
     assert r.status_code == 200
+
+
+def test_selector_previews_equal_exact_draws_and_compile_once(client, lab):
+    sc = lab.scene
+    drawable = sc.drawable()
+    info = {int(k): v for k, v in client.get("/api/graph").json()["info"].items()}
+    assert drawable == sorted(k for k, v in info.items()
+                              if v["stage"] != "const" and 1 <= v["size"] <= 4)  # fmt: skip
+    stages = {}
+    for k in drawable:  # one node of each stage
+        stages.setdefault(info[k]["stage"], k)
+    some = sorted(stages.values())
+    first, cov = sc.raw_values(some, {"ambient": 0.4})
+    every, _ = sc.raw_values(drawable, {"ambient": 0.4})  # every node: no new compile
+    traces = sc.value_traces
+    sc.raw_values(drawable[::-1][:5], {"ambient": 0.6})
+    assert sc.value_traces == traces  # any set, any values: the same compiled function
+    np.testing.assert_array_equal(every[[drawable.index(k) for k in some]], first)
+    # the exact path (one draw per node, an independent compile) gives the same values
+    fn, kept = sc._values_fn(tuple(some))
+    exact = np.asarray(fn(sc.arrays({"ambient": 0.4})))
+    np.testing.assert_array_equal(exact[:-1], first)
+    np.testing.assert_array_equal(exact[-1, ..., 3] > 0.5, cov)
 
 
 def test_save_load_round_trip_and_paths(client, lab, tmp_path):
@@ -334,13 +359,24 @@ def test_fit_errors_and_cancel(client, monkeypatch):
 
     calls = []
 
-    def slow_fit(shader, mesh, cam, target, params, init, size, max_steps, **kw):
-        # the lab's job loop, not the solver, is under test here (test_lab_browser fits
-        # for real): each call is a chunk of `max_steps` steps that takes a while
-        calls.append(dict(init))
-        time.sleep(0.1)
-        p = {n: np.asarray(init[n]) + 0.01 for n in params}
-        return type("R", (), {"params": p, "loss": 1.0 / len(calls), "steps": max_steps,
+    def slow_fit(shader, mesh, cam, target, params, init, size, max_steps, callback, **kw):
+        # the lab's job (progress, cancel), not the solver, is under test here
+        # (test_lab_browser fits for real): one call of fit, a callback per step
+        calls.append(max_steps)
+        p = {n: np.asarray(init[n], np.float32) for n in params}
+        best = {n: v.copy() for n, v in p.items()}
+        for k in range(1, max_steps + 1):
+            time.sleep(0.02)
+            p = {n: v + np.float32(0.01) for n, v in p.items()}
+            if k == 3:
+                best = {n: v.copy() for n, v in p.items()}
+            info = jfit.FitProgress(step=k, index=k, loss=1.0 / k, params=p, phase="solve",
+                                    level=size, renders=k, best_loss=1.0 / k,
+                                    seconds=0.02 * k)  # fmt: skip
+            if callback(info):
+                break
+        # a stopped fit returns its best point (here: step 3), not the last one
+        return type("R", (), {"params": best, "loss": 1.0 / 3, "steps": k,
                               "success": False})()  # fmt: skip
 
     monkeypatch.setattr(jfit, "fit", slow_fit)
@@ -366,10 +402,14 @@ def test_fit_errors_and_cancel(client, monkeypatch):
         time.sleep(0.2)
     st = client.get("/api/fit").json()
     assert st["state"] == "cancelled", st
-    assert 0 < st["steps"] < 400 and len(st["losses"]) == len(calls)
-    assert st["losses"] == [1.0 / k for k in range(1, len(calls) + 1)]  # the loss curve
-    # each chunk starts where the last ended, and the values reported are the last ones
-    assert st["params"]["ambient"][0] == pytest.approx(0.2 + 0.01 * len(calls))
+    assert calls == [400]  # ONE call of fit, with the steps asked for
+    n = len(st["losses"])
+    assert 3 < n < 400 and st["steps"] == n  # stopped by the callback, at once
+    assert st["losses"] == [1.0 / k for k in range(1, n + 1)]  # the loss of every step
+    assert st["levels"] == [list(SIZE)] * n
+    # the values reported at the end are the result's (a cancelled fit's best point)
+    assert st["params"]["ambient"][0] == pytest.approx(0.2 + 0.03)
+    assert st["loss"] == pytest.approx(1.0 / 3)
 
 
 def test_missing_extra_names_it(monkeypatch, capsys):
@@ -395,3 +435,88 @@ def test_cli_lab_unknown_effect(capsys):
     assert main(["lab", "nope", "--no-browser"]) == 2
     assert "cel-shading" in capsys.readouterr().err
     assert main(["lab", "missing.jss.json", "--no-browser"]) == 2
+
+
+def test_the_lab_imports_only_public_jaxshade():
+    """DESIGN.md: the lab calls the public API only. No module of jaxshade/lab imports a
+    private jaxshade module (``jaxshade._x``, ``from jaxshade import _x``, ``from .. import
+    _x``); its own private modules (``from . import _graph``) are its business."""
+    import ast
+
+    import jaxshade.lab
+
+    folder = os.path.dirname(jaxshade.lab.__file__)
+    bad, seen = [], 0
+    for name in sorted(os.listdir(folder)):
+        if not name.endswith(".py"):
+            continue
+        tree = ast.parse(open(os.path.join(folder, name), encoding="utf-8").read())
+        for node in ast.walk(tree):
+            mods: list[str] = []
+            if isinstance(node, ast.Import):
+                mods = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                if node.level == 1:  # from . import _graph: the lab's own modules
+                    continue
+                base = node.module or ""
+                if node.level >= 2:  # from .. (jaxshade) or from ..x
+                    base = "jaxshade" + ("." + base if base else "")
+                mods = [f"{base}.{a.name}" for a in node.names] + [base]
+            for m in mods:
+                parts = m.split(".")
+                if parts[0] == "jaxshade":
+                    seen += 1
+                    if any(p.startswith("_") for p in parts[1:]):
+                        bad.append(f"{name}:{getattr(node, 'lineno', '?')}: {m}")
+    assert seen > 3  # the walk saw the lab's jaxshade imports
+    assert not bad, bad
+
+
+def test_shader_file_format_describes_every_effects_nodes():
+    fmt = js.shader_file_format()
+    assert fmt["suffix"] == ".jss.json" and fmt["limits"]["file_bytes"] > 0
+    used = set()
+    for name in effects.names():
+        doc = js.shader_document(effects.get(name))
+        for sh in doc["shaders"]:
+            for nd in sh["nodes"]:
+                spec = fmt["ops"][nd["op"]]  # every op an effect uses is described
+                used.add(nd["op"])
+                lo, hi = spec["inputs"]
+                assert lo <= len(nd.get("inputs", [])) <= hi, nd
+                assert set(nd) - {"id", "op", "inputs"} <= set(spec["fields"]), nd
+    assert len(used) > 20
+    # a step-like op has an exact forward and a surrogate derivative: the DSL's list
+    assert {op for op, s in fmt["ops"].items() if s["step"]} == set(_ops.STEP_OPS)
+    assert fmt["builtins"]["time"] == 1 and fmt["components"]["NORMAL"] == 3
+    # what the format says a file is, parse_shader reads (and names what is wrong)
+    doc = js.shader_document(effects.get("cel-shading"))
+    want = effects.get("cel-shading").parameters.keys()
+    assert js.parse_shader(json.dumps(doc)).parameters.keys() == want
+    doc["shaders"][0]["nodes"][0]["op"] = "no_such_op"
+    with pytest.raises(js.ShaderFileError, match=r"shaders\[0\]\.nodes\[0\]"):
+        js.parse_shader(json.dumps(doc))
+    assert js.parameter_name(" diffuse color-2") == "diffuse_color_2"
+
+
+def test_multipass_previews_the_main_pass(tmp_path):
+    """shadow-mapping: the main pass's nodes are previewed with the shadow map the first
+    pass draws; the colour's preview is the scene's picture where the main pass drew."""
+    lab = _server.Lab("shadow-mapping", str(tmp_path), (16, 16), token="t")
+    assert lab.scene.multipass
+    sh = lab.doc["shaders"][0]
+    color = sh["outputs"]["color"]
+    sampled = next(n["id"] for n in sh["nodes"] if n["op"] == "sample_texture")
+    out = lab.scene.values([color, sampled])
+    assert set(out) == {color, sampled} and out[color]["nonfinite"] == 0
+    raw, covered = lab.scene.raw_values([color])
+    ref = np.asarray(js.parse_shader(json.dumps(lab.doc)).render_scene((16, 16)))
+    assert 0.2 < covered.mean() < 1.0  # the main pass's surface, not the background
+    np.testing.assert_allclose(raw[0][covered][:, :3], ref[covered][:, :3], atol=1e-6)
+    # the shadow map reached the preview: the sampled depth is not all one value
+    lo, hi = out[sampled]["range"]
+    assert hi > lo
+    with pytest.raises(_server._Refused, match="multi-pass"):
+        lab.fit_start(np.zeros((16, 16, 4), np.float32), ["ambient"], {}, 4)
+    with pytest.raises(_server._Refused, match="multi-pass"):
+        lab.share()

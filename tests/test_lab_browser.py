@@ -16,17 +16,11 @@ from __future__ import annotations
 
 import base64
 import io
-import os
 import re
-import signal
-import socket
-import subprocess
-import sys
-import time
 
 import numpy as np
 import pytest
-from browser import launch, require
+from browser import lab_idle, lab_page, lab_server, require
 
 import jaxshade as js
 
@@ -37,12 +31,6 @@ SIZE = (40, 40)
 pytestmark = require("starlette", "uvicorn")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
     return tmp_path_factory.mktemp("lab")
@@ -50,50 +38,17 @@ def folder(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def server(folder):
-    port = _free_port()
-    cmd = [sys.executable, "-m", "jaxshade", "lab", "cel-shading", "--no-browser",
-           "--folder", str(folder), "--port", str(port),
-           "--size", f"{SIZE[0]}x{SIZE[1]}"]  # fmt: skip
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env=env)  # fmt: skip
-    assert proc.stdout is not None
-    url, lines, t0 = None, [], time.time()
-    while url is None and time.time() - t0 < 60:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        lines.append(line)
-        m = re.search(r"(http://127\.0\.0\.1:\d+/\?token=\S+)", line)
-        url = m.group(1) if m else None
-    assert url is not None, "".join(lines)
-    yield url
-    proc.send_signal(signal.SIGINT)  # Ctrl-C: a clean shutdown
-    out, _ = proc.communicate(timeout=20)
-    assert proc.returncode == 0, out
-    assert "stopped" in out
+    with lab_server("cel-shading", folder, SIZE) as url:
+        yield url
 
 
 @pytest.fixture(scope="module")
 def page(server):
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = launch(p)
-        ctx = b.new_context(viewport={"width": 1400, "height": 820})
-        pg = ctx.new_page()
-        pg.messages = []  # type: ignore[attr-defined]
-        pg.on("pageerror", lambda e: pg.messages.append(str(e)))  # type: ignore[attr-defined]
-        pg.goto(server)
-        _idle(pg)
+    with lab_page(server) as pg:
         yield pg
-        b.close()
 
 
-def _idle(page, timeout=90_000):
-    page.wait_for_function("window.lab && window.lab.idle() && window.lab.renders > 0",
-                           timeout=timeout)  # fmt: skip
+_idle = lab_idle
 
 
 def _img(page, sel="#render") -> np.ndarray:
@@ -307,7 +262,10 @@ def test_7_fit_one_parameter_moves_its_slider(page, folder, tmp_path):
     page.wait_for_function("window.lab.fit && window.lab.fit.state !== 'running'", timeout=120_000)
     fit = page.evaluate("window.lab.fit")
     assert fit["state"] == "done", fit
-    assert fit["steps"] > 0 and len(fit["losses"]) >= 1
+    # one fit call, its callback streamed a loss and a pyramid level for every step
+    assert len(fit["losses"]) >= fit["steps"] > 0
+    assert len(fit["levels"]) == len(fit["losses"]) and fit["levels"][-1] == list(SIZE)
+    assert page.inner_text("#fitloss").endswith(f" at {SIZE[0]}x{SIZE[1]}")
     got = page.evaluate("window.lab.values.ambient[0]")
     assert abs(got - want) < abs(start - want) / 4, (start, got)
     slider = float(page.input_value("[data-param=ambient]"))
@@ -358,3 +316,76 @@ def test_9_two_tabs_stay_consistent(page, server):
         assert "sin" not in ops
     finally:
         other.close()
+
+
+def test_10_rename_a_parameter(page):
+    before = _img(page)
+    value = page.evaluate("window.lab.values.ambient")
+    version = page.evaluate("window.lab.graph.version")
+    # click the param node's name field (litegraph opens its prompt), type, Enter
+    xy = page.evaluate("""(() => {
+        const L = window.lab, C = L.canvas;
+        const n = L.lg._nodes.find(
+            n => n.properties.op === 'param' && n.properties.name === 'ambient');
+        C.ds.scale = 1; C.ds.offset = [100 - n.pos[0], 100 - n.pos[1]];
+        C.setDirty(true, true); C.draw(true, true);
+        const w = n.widgets.find(w => w.name === 'name');
+        const q = C.ds.convertOffsetToCanvas([n.pos[0] + 40, n.pos[1] + w.last_y + 10]);
+        const r = C.canvas.getBoundingClientRect();
+        return [r.left + q[0], r.top + q[1]];
+    })()""")
+    page.mouse.click(xy[0], xy[1])
+    page.wait_for_selector(".graphdialog input.value")
+    page.fill(".graphdialog input.value", "glow")
+    page.press(".graphdialog input.value", "Enter")
+    page.wait_for_function(f"window.lab.graph.version > {version} && window.lab.idle()")
+    assert page.evaluate("window.lab.error") is None, page.inner_text("#status")
+    params = page.evaluate("window.lab.graph.doc.shaders[0].parameters.map(p => p.name)")
+    assert "glow" in params and "ambient" not in params  # the declaration followed
+    names = page.evaluate("window.lab.lg._nodes.filter(n => n.properties.op === 'param')"
+                          ".map(n => n.properties.name)")  # fmt: skip
+    assert "glow" in names and "ambient" not in names
+    assert page.locator("[data-param=glow]").count() == 1  # the slider followed
+    assert page.locator("[data-param=ambient]").count() == 0
+    assert page.evaluate("window.lab.values.glow") == value  # with its value
+    np.testing.assert_array_equal(_img(page), before)  # the same picture
+    # the slider drives the renamed parameter
+    page.evaluate("(() => { const e = document.querySelector('[data-param=glow]');"
+                  " e.value = 0.95; e.dispatchEvent(new Event('input')); })()")  # fmt: skip
+    _idle(page)
+    assert np.abs(_img(page) - before).max() > 0.1
+
+
+def test_11_cancel_a_fit(page, tmp_path):
+    # a new graph (renamed): fit compiles before its first step, so Cancel, pressed at
+    # once, stops it at its first callback (deterministic, whatever the machine's speed)
+    from PIL import Image
+
+    before = page.evaluate("window.lab.values.glow[0]")
+    path = tmp_path / "noise.png"
+    rng = np.random.default_rng(0)
+    Image.fromarray(rng.integers(0, 255, (SIZE[1], SIZE[0], 3), dtype=np.uint8)).save(path)
+    page.set_input_files("#target", str(path))
+    for e in page.query_selector_all("[data-fit]:checked"):
+        e.uncheck()
+    page.check("[data-fit=glow]")
+    page.fill("#steps", "500")
+    page.click("#fitgo")
+    page.wait_for_function("window.lab.fit && window.lab.fit.state === 'running'")
+    page.click("#fitcancel")
+    page.wait_for_function("window.lab.fit.state !== 'running'", timeout=120_000)
+    fit = page.evaluate("window.lab.fit")
+    assert fit["state"] == "cancelled", fit
+    assert fit["steps"] < 500
+    assert page.inner_text("#fitstate") == "cancelled"
+    assert "cancelled" in page.inner_text("#status")
+    # the slider holds the last value the fit reported (or the start if none came)
+    got = page.evaluate("window.lab.values.glow[0]")
+    want = fit["params"]["glow"][0] if fit["params"].get("glow") else before
+    assert got == pytest.approx(want, abs=1e-6)
+    # the server keeps serving: a new value renders
+    renders = page.evaluate("window.lab.renders")
+    page.evaluate("(() => { const e = document.querySelector('[data-param=glow]');"
+                  " e.value = 0.2; e.dispatchEvent(new Event('input')); })()")  # fmt: skip
+    page.wait_for_function(f"window.lab.renders > {renders} && window.lab.idle()")
+    assert page.evaluate("window.lab.values.glow[0]") == pytest.approx(0.2, abs=2e-3)  # a step

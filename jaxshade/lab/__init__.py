@@ -4,7 +4,8 @@
     python -m jaxshade lab cel-shading
 
 The page draws the graph with litegraph.js (vendored in ``static/vendor/litegraph``),
-previews every node's value (rendered by jaxshade), builds sliders from the named
+previews any node's value (rendered by jaxshade: one compiled function for every node
+of a graph, the main pass's nodes of a multi-pass scene), builds sliders from the named
 parameters, renders through JAX and through part 1's WebGL2 page side by side, fits
 parameters to an uploaded image with `jaxshade.fit`, and saves shader files in its
 working folder. See docs/lab.md. The server needs the ``lab`` extra

@@ -7,7 +7,7 @@ input, and ``"x-pos": [x, y]`` is the node's place on the canvas (``x-`` keys ar
 ignored by the loader, so a saved lab file is an ordinary shader file). `compile_graph`
 sorts the nodes (inputs first), renumbers them to list positions, declares the
 parameters the ``param`` nodes name (and drops declarations no node uses), and builds the
-shader with `jaxshade._shaderfile.parse_shader`: the same op table, type rules and
+shader with `jaxshade.parse_shader`: the same op table, type rules and
 messages as `jaxshade.load_shader`, so there is no second implementation of the ops. A
 problem raises `GraphError` naming the page's node id.
 """
@@ -19,17 +19,23 @@ import json
 import re
 from typing import Any
 
-from .. import _ops, _shaderfile
-from .._errors import JaxshadeError
+import jaxshade as js
 
 
-__all__ = ["GraphError", "compile_graph", "preview_documents", "vocabulary"]
+__all__ = [
+    "GraphError",
+    "compile_graph",
+    "drawable",
+    "preview_documents",
+    "selector_document",
+    "vocabulary",
+]
 
 PREVIEW_MAX_INPUTS = 4
 """Input slots the page gives a variadic node (`construct` takes 1 to 16 in files)."""
 
 
-class GraphError(JaxshadeError, ValueError):
+class GraphError(js.JaxshadeError, ValueError):
     """An edited graph that does not build. `node` is the page's id of the node concerned
     (None when the problem is not one node's), `message` the loader's or DSL's words."""
 
@@ -41,23 +47,24 @@ class GraphError(JaxshadeError, ValueError):
 
 def vocabulary() -> dict:
     """Every op a graph may hold, read from the shader-file loader's op table (which
-    is the compiler's: `jaxshade._shaderfile.OPS`), with its input count range and the
-    fields a node of that op carries; and the built-in names and vertex components.
+    is the compiler's: `jaxshade.shader_file_format`), with its input count range and
+    the fields a node of that op carries; and the built-in names and vertex components.
 
     Returns ``{"ops": [{"op", "inputs": [lo, hi], "fields": [...], "group"}],
     "builtins": {name: components}, "components": {name: size}}``.
     """
+    fmt = js.shader_file_format()
     ops = []
-    for op in _shaderfile.OPS:
-        lo, hi = _shaderfile._ARITY[op]
-        fields = [k for k in _shaderfile._NODE_KEYS.get(op, ("inputs",)) if k != "inputs"]
+    for op, spec in fmt["ops"].items():
+        lo, hi = spec["inputs"]
+        fields = list(spec["fields"])
         if op == "param":
             fields = ["name"]
         if op in ("const", "param", "attribute", "builtin"):
             group = "input"
         elif op in ("construct", "extract", "overwrite", "interpolate", "pack", "unpack"):
             group = "vector"
-        elif op in _ops.STEP_OPS or op in ("equal", "not_equal", "logical_and", "logical_or",
+        elif spec["step"] or op in ("equal", "not_equal", "logical_and", "logical_or",
                                            "logical_not", "ternary"):  # fmt: skip
             group = "compare"
         else:
@@ -66,8 +73,8 @@ def vocabulary() -> dict:
                     "fields": fields, "group": group})  # fmt: skip
     return {
         "ops": ops,
-        "builtins": dict(_shaderfile._BUILTIN_SIZES),
-        "components": dict(_ops.COMPONENT_SIZES),
+        "builtins": fmt["builtins"],
+        "components": fmt["components"],
         "outputs": ["position", "color"],
     }
 
@@ -212,7 +219,7 @@ def compile_graph(doc: Any) -> tuple[dict, Any, dict[int, int]]:
         name = nd.get("name")
         if not isinstance(name, str) or not name.strip():
             raise GraphError(f"node {back[nd['id']]}: a parameter needs a name", back[nd["id"]])
-        canon = _ops.canonical_name(name)
+        canon = js.parameter_name(name)
         nd["name"] = canon
         if canon in seen:
             continue
@@ -239,8 +246,8 @@ def compile_graph(doc: Any) -> tuple[dict, Any, dict[int, int]]:
             if isinstance(p, dict) and isinstance(p.get("params"), dict):
                 p["params"] = {k: v for k, v in p["params"].items() if k in names}
     try:
-        shader = _shaderfile.parse_shader(json.dumps(doc))
-    except _shaderfile.ShaderFileError as e:
+        shader = js.parse_shader(json.dumps(doc))
+    except js.ShaderFileError as e:
         raise _located(str(e), back) from None
     prog = shader.program
     sh["attributes"] = [{"component": c, "size": s, "pad": float(p)} for c, s, p in prog.attributes]
@@ -280,11 +287,7 @@ def preview_documents(file_doc: dict, shader, nodes: list[int]) -> tuple[list[di
     """
     info = node_info(shader)
     out, kept = [], []
-    base = copy.deepcopy(file_doc)
-    base.pop("scene", None)
-    base["shaders"] = [base["shaders"][0]]
-    base["shaders"][0]["states"] = dict(base["shaders"][0].get("states") or {})
-    base["shaders"][0]["states"]["blending"] = ["one", "zero"]
+    base = _preview_base(file_doc)
     for k in nodes:
         nf = info.get(k)
         if nf is None or nf["stage"] == "const" or not 1 <= nf["size"] <= 4:
@@ -296,14 +299,7 @@ def preview_documents(file_doc: dict, shader, nodes: list[int]) -> tuple[list[di
         if nf["stage"] == "vertex":
             ns.append({"id": len(ns), "op": "interpolate", "inputs": [src], "perspective": True})
             src = len(ns) - 1
-        s = nf["size"]
-        if s < 4:
-            pad = {1: [1.0], 2: [0.0, 1.0], 3: [1.0]}[s]
-            ns.append({"id": len(ns), "op": "const", "value": pad})
-            comps = [0, 0, 0, 1] if s == 1 else [0, 1, 2, 3]
-            ns.append({"id": len(ns), "op": "construct", "inputs": [src, len(ns) - 1],
-                       "components": comps})  # fmt: skip
-            src = len(ns) - 1
+        src = _pad4(ns, src, nf["size"])
         sh["outputs"] = dict(sh["outputs"], color=src)
         sh.pop("attributes", None)
         out.append(d)
@@ -314,6 +310,135 @@ def preview_documents(file_doc: dict, shader, nodes: list[int]) -> tuple[list[di
     cov["shaders"][0]["outputs"] = dict(cov["shaders"][0]["outputs"], color=len(ns) - 1)
     out.append(cov)
     return out, kept
+
+
+def _preview_base(file_doc: dict) -> dict:
+    """A copy of `file_doc` whose main shader (``shaders[0]``, which the caller edits to
+    draw a node's value) is drawn without blending, onto a transparent background.
+
+    One draw: the main shader alone, no scene (the caller draws it with `render`). A
+    multi-pass scene: the passes that draw the main shader on the screen keep it (no
+    blending, no antialiasing); the passes before them that fill textures (a shadow map)
+    are kept as they are, those drawing the main shader into a texture with an unedited
+    copy of it (appended to ``shaders``); other passes drawing on the screen are dropped,
+    so the picture is the main pass's alone (`LoadedShader.render_scene` draws it).
+    """
+    d = copy.deepcopy(file_doc)
+    sc = d.get("scene")
+    main = d["shaders"][0]
+    main["states"] = dict(main.get("states") or {})
+    main["states"]["blending"] = ["one", "zero"]
+    if not (isinstance(sc, dict) and "passes" in sc):
+        d.pop("scene", None)
+        d["shaders"] = [main]
+        return d
+    original = copy.deepcopy(file_doc["shaders"][0])
+    passes = []
+    for p in sc["passes"]:
+        on_screen = p.get("target") is None
+        if p.get("shader", 0) == 0 and on_screen:
+            p = dict(p, blending=["one", "zero"], antialias=False)
+        elif p.get("shader", 0) == 0:
+            p = dict(p, shader=len(d["shaders"]))
+        elif on_screen:
+            continue
+        passes.append(p)
+    if any(p.get("shader", 0) == len(d["shaders"]) for p in passes):
+        d["shaders"].append(original)
+    sc["passes"] = passes
+    sc["background"] = [0.0, 0.0, 0.0, 0.0]
+    return d
+
+
+def drawable(shader) -> list[int]:
+    """The nodes (positions, in order) of `shader` a preview can draw: 1 to 4 components,
+    not a constant (its value is its title; matrices have no picture)."""
+    info = node_info(shader)
+    return [k for k in sorted(info) if info[k]["stage"] != "const" and 1 <= info[k]["size"] <= 4]
+
+
+def _pad4(ns: list, src: int, size: int) -> int:
+    """Append to `ns` the nodes making node `src` (1 to 4 components) a float4: a scalar
+    as (v, v, v, 1), 2 components as (x, y, 0, 1), 3 as (x, y, z, 1); return its id."""
+    if size == 4:
+        return src
+    pad = {1: [1.0], 2: [0.0, 1.0], 3: [1.0]}[size]
+    ns.append({"id": len(ns), "op": "const", "value": pad})
+    comps = [0, 0, 0, 1] if size == 1 else [0, 1, 2, 3]
+    ns.append({"id": len(ns), "op": "construct", "inputs": [src, len(ns) - 1],
+               "components": comps})  # fmt: skip
+    return len(ns) - 1
+
+
+def _sum(ns: list, terms: list[int]) -> int:
+    """Append a balanced tree of ``add`` nodes over `terms` (ids); return the root's id."""
+    while len(terms) > 1:
+        nxt = []
+        for a, b in zip(terms[0::2], terms[1::2], strict=False):
+            ns.append({"id": len(ns), "op": "add", "inputs": [a, b]})
+            nxt.append(len(ns) - 1)
+        if len(terms) % 2:
+            nxt.append(terms[-1])
+        terms = nxt
+    return terms[0]
+
+
+def selector_document(file_doc: dict, shader, nodes: list[int] | None = None
+                      ) -> tuple[dict, list[int], str]:  # fmt: skip
+    """ONE shader document that draws the value of any drawable node of `file_doc` as its
+    colour, chosen by a scalar parameter (so every node's preview is one call of one
+    compiled function, never a compile per node).
+
+    The colour is ``sum_k [index == k] * value_k`` over the drawable nodes (1 to 4
+    components, not constants: each padded to float4 as `preview_documents` does), the
+    vertex-stage ones summed in the vertex stage and interpolated once, plus
+    ``[index == -1] * (1, 1, 1, 1)``: the coverage. Exactly the node's value (x * 1 and
+    0 + x are exact) wherever every node is finite; a NaN or infinity of ANY node leaks
+    into every node's sum (0 * NaN is NaN), which `_preview.Scene` detects and then
+    draws those nodes one by one (`preview_documents`).
+
+    Returns (the document, the drawable nodes in order, the index parameter's name).
+    """
+    info = node_info(shader)
+    d = _preview_base(file_doc)
+    sh = d["shaders"][0]
+    sh.pop("attributes", None)
+    sh.pop("x-pending", None)
+    ns = sh["nodes"]
+    taken = {p["name"] for p in sh.get("parameters") or []}
+    name = "lab_preview_index"
+    while name in taken:
+        name += "_"
+    sh["parameters"] = list(sh.get("parameters") or []) + [
+        {"name": name, "default": [-1.0], "shape": [], "integer": False, "bounds": None}
+    ]
+    ns.append({"id": len(ns), "op": "param", "name": name})
+    index = len(ns) - 1
+    kept = [k for k in drawable(shader) if nodes is None or k in nodes]
+    vert, frag = [], []
+    for j, k in enumerate([*kept, -1]):
+        ns.append({"id": len(ns), "op": "const", "value": [float(j if k >= 0 else -1)]})
+        ns.append({"id": len(ns), "op": "equal", "inputs": [index, len(ns) - 1]})
+        sel = len(ns) - 1
+        if k < 0:
+            ns.append({"id": len(ns), "op": "const", "value": [1.0, 1.0, 1.0, 1.0]})
+            val, stage = len(ns) - 1, "uniform"
+        else:
+            src = k
+            if info[k]["stage"] == "vertex":
+                ns.append({"id": len(ns), "op": "interpolate", "inputs": [k], "perspective": True})
+                src = len(ns) - 1
+            val, stage = _pad4(ns, src, info[k]["size"]), "fragment"
+        ns.append({"id": len(ns), "op": "multiply", "inputs": [sel, val]})
+        (vert if stage == "vertex" else frag).append(len(ns) - 1)
+    out = _sum(ns, frag)
+    if vert:
+        v = _sum(ns, vert)
+        ns.append({"id": len(ns), "op": "interpolate", "inputs": [v], "perspective": True})
+        ns.append({"id": len(ns), "op": "add", "inputs": [out, len(ns) - 1]})
+        out = len(ns) - 1
+    sh["outputs"] = dict(sh["outputs"], color=out)
+    return d, kept, name
 
 
 def live_key(prog) -> tuple:

@@ -5,9 +5,13 @@
 - `image(params)`: the file's scene (`LoadedShader.render_scene`) at the lab's size;
   parameter values are arguments of the compiled function, so a new value never
   recompiles (`traces` counts the traces, for tests and the page);
-- `values(nodes, params)`: the values of several nodes per pixel from ONE compiled
-  evaluation: one jit draws, for each node, the graph with that node as its colour (a
-  vertex-stage node interpolated), plus a coverage draw; compiled once per set of nodes.
+- `values(nodes, params)`: the values of any nodes per pixel from ONE compiled
+  function per graph version: the selector shader (`_graph.selector_document`) draws
+  the node its index parameter names (a vertex-stage node interpolated), so previewing
+  one node or all of them, in any order, never compiles again; each node is one call.
+  Where any node is NaN or infinite the selector's sums are too (0 * NaN); then the
+  requested nodes are drawn exactly, one draw per node in one jit compiled per set of
+  nodes (`_graph.preview_documents`), so a NaN is reported at the node that makes it.
 
 `colorize` turns a value image into what the page shows: a scalar as grey scaled to its
 range, 2 to 4 components as colour (clamped to [0, 1]), NaN and infinities in the
@@ -82,6 +86,12 @@ def colorize(value: np.ndarray, covered: np.ndarray, size: int) -> tuple[np.ndar
                  "size": size}  # fmt: skip
 
 
+def _parse(doc: dict):
+    import json
+
+    return js.parse_shader(json.dumps(doc))
+
+
 class Scene:
     """One graph version's compiled draws (see the module docstring).
 
@@ -101,6 +111,7 @@ class Scene:
         self._lock = threading.Lock()
         self._image = jax.jit(self._draw)
         self._values: dict[tuple, tuple] = {}
+        self._selector: tuple | None = None
         sc = shader.scene or {}
         self.multipass = "passes" in sc
 
@@ -112,6 +123,7 @@ class Scene:
             self.doc, self.shader = file_doc, shader
             self.infos = dict(shader.parameter_info)
             self._values.clear()
+            self._selector = None
 
     # -- parameters ---------------------------------------------------------------------
     def defaults(self) -> dict[str, list[float]]:
@@ -154,34 +166,52 @@ class Scene:
         return np.asarray(img), ms
 
     # -- node values --------------------------------------------------------------------
-    def _values_fn(self, nodes: tuple[int, ...]):
-        hit = self._values.get(nodes)
-        if hit is not None:
-            return hit
-        docs, kept = _graph.preview_documents(self.doc, self.shader, list(nodes))
-        import json
-
-        from .._shaderfile import parse_shader
-
-        shaders = [parse_shader(json.dumps(d)) for d in docs]
+    def _draw_args(self):
+        """(mesh, camera, render keywords) of the scene's one draw, for previews."""
         sh = self.shader
         kw = dict(sh.render_kwargs())
         kw.pop("background", None)
         sc = sh.scene or {}
-        mesh = sh.default_mesh()
-        cam = sh.default_camera(aspect=self.size[0] / self.size[1])
-        extra = {k: sc[k] for k in ("transform", "culling") if sc.get(k) is not None}
+        kw.update({k: sc[k] for k in ("transform", "culling") if sc.get(k) is not None})
+        return sh.default_mesh(), sh.default_camera(aspect=self.size[0] / self.size[1]), kw
+
+    def _draw_value(self, shader, mesh, cam, kw, params):
+        """(H, W, 4) image of a preview shader (`_graph._preview_base`): its one draw, or
+        for a multi-pass scene the passes with it as the main pass."""
+        if self.multipass:
+            return jnp.asarray(shader.render_scene(self.size, params=params))
+        own = {p.name for p in shader.program.params}
+        return js.render(shader, mesh, cam, self.size,
+                         params={k: v for k, v in params.items() if k in own},
+                         background=(0.0, 0.0, 0.0, 0.0), antialias=False, **kw)  # fmt: skip
+
+    def _selector_fn(self):
+        """(jit of (params, index) -> (H, W, 4) image, drawable nodes, index name)."""
+        if self._selector is not None:
+            return self._selector
+        doc, kept, name = _graph.selector_document(self.doc, self.shader)
+        sel = _parse(doc)
+        mesh, cam, kw = self._draw_args()
+
+        def f(params, index):
+            self.value_traces += 1
+            return self._draw_value(sel, mesh, cam, kw, dict(params, **{name: index}))
+
+        self._selector = (jax.jit(f), kept, name)
+        return self._selector
+
+    def _values_fn(self, nodes: tuple[int, ...]):
+        """The exact path: one jit drawing each node of `nodes` as its own colour."""
+        hit = self._values.get(nodes)
+        if hit is not None:
+            return hit
+        docs, kept = _graph.preview_documents(self.doc, self.shader, list(nodes))
+        shaders = [_parse(d) for d in docs]
+        mesh, cam, kw = self._draw_args()
 
         def f(params):
             self.value_traces += 1
-            outs = []
-            for s in shaders:
-                own = {p.name for p in s.program.params}
-                outs.append(js.render(s, mesh, cam, self.size,
-                                      params={k: v for k, v in params.items() if k in own},
-                                      background=(0.0, 0.0, 0.0, 0.0), antialias=False,
-                                      **kw, **extra))  # fmt: skip
-            return jnp.stack(outs)
+            return jnp.stack([self._draw_value(s, mesh, cam, kw, params) for s in shaders])
 
         hit = (jax.jit(f), kept)
         if len(self._values) > 8:
@@ -189,9 +219,14 @@ class Scene:
         self._values[nodes] = hit
         return hit
 
+    def drawable(self) -> list[int]:
+        """The nodes (positions) a preview can draw: every node of 1 to 4 components that
+        is not a constant (a constant's value is its title; matrices have no picture)."""
+        return _graph.drawable(self.shader)
+
     def raw_values(self, nodes: list[int], params: dict | None = None):
         """((len(drawn), H, W, 4) float32 values of the drawable nodes among `nodes`, in
-        the order given; (H, W) bool coverage), from the same compiled evaluation."""
+        the order given; (H, W) bool coverage), as `values` computes them."""
         kept, stack = self._evaluate(nodes, params)
         order = [kept.index(int(n)) for n in nodes if int(n) in kept]
         return stack[order], stack[-1, ..., 3] > 0.5
@@ -202,12 +237,19 @@ class Scene:
         key = tuple(sorted({int(n) for n in nodes if int(n) in info}))
         p = self.arrays(params)
         with self._lock:
+            fn, drawable, _name = self._selector_fn()
+            kept = [k for k in key if k in drawable]
+            idx = [drawable.index(k) for k in kept] + [-1]  # -1: the coverage
+            stack = np.stack([np.asarray(fn(p, jnp.float32(i))) for i in idx])
+            if np.all(np.isfinite(stack)):
+                return kept, stack
+            # a NaN or infinity somewhere leaks into every sum: draw these nodes exactly
             fn, kept = self._values_fn(key)
             return kept, np.asarray(jax.block_until_ready(fn(p)))
 
     def values(self, nodes: list[int], params: dict | None = None) -> dict[int, dict]:
         """{node: {"png": data URL, "range", "nonfinite", "size"}} of the drawable nodes
-        among `nodes` (positions), from one compiled evaluation."""
+        among `nodes` (positions), from one compiled function (see the module docstring)."""
         info = _graph.node_info(self.shader)
         kept, stack = self._evaluate(nodes, params)
         covered = stack[-1, ..., 3] > 0.5

@@ -6,7 +6,7 @@ JSON API (all under ``/api``):
 
 | method, path | body | answer |
 |---|---|---|
-| GET `/api/graph` | | ``{"version", "doc", "info", "params", "name"}`` |
+| GET `/api/graph` | | ``{"version", "doc", "info", "params", "name", "drawable", ...}`` |
 | POST `/api/graph` | ``{"version", "doc"}`` | the graph; 422 ``{"error", "node"}``; 409: stale |
 | GET `/api/vocabulary` | | the op table (`_graph.vocabulary`) |
 | POST `/api/render` | ``{"params"}`` | ``{"png", "ms", "traces"}`` |
@@ -15,7 +15,8 @@ JSON API (all under ``/api``):
 | POST `/api/save`, `/api/load` | ``{"path"}`` | a path inside the working folder only |
 | GET `/api/share` | | ``{"html", "snippet"}`` (part 1's page), GET `/share` the page itself |
 | POST `/api/fit` | multipart: ``target`` (an image), ``params``, ``values`` | ``{"job"}`` |
-| GET `/api/fit` ; POST `/api/fit/cancel` | | ``{"state", "steps", "losses", "params", "error"}`` |
+| GET `/api/fit` ; POST `/api/fit/cancel` | | ``{"state", "steps", "losses", "levels", "loss",
+"params", "error"}`` |
 
 A failing render or fit answers with an error JSON (4xx/5xx) the page shows; the server
 keeps serving. Bodies are capped (`BODY_LIMIT`, `UPLOAD_LIMIT`; 413 beyond).
@@ -35,7 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from .. import _shaderfile
+import jaxshade as js
+
 from . import _graph, _preview
 
 
@@ -46,9 +48,7 @@ try:
     from starlette.routing import Mount, Route
     from starlette.staticfiles import StaticFiles
 except ImportError as e:  # pragma: no cover - the extra is missing
-    from .._errors import JaxshadeError
-
-    raise JaxshadeError(
+    raise js.JaxshadeError(
         f"jaxshade lab needs the 'lab' extra ({e.name} is missing): pip install 'jaxshade[lab]'"
     ) from None
 
@@ -60,6 +60,25 @@ UPLOAD_LIMIT = 16 * 1024 * 1024
 """Bytes of a fit target upload."""
 COOKIE = "jaxshade_lab_token"
 STATIC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "static")
+_FORMAT = js.shader_file_format()
+SUFFIX = _FORMAT["suffix"]
+FILE_BYTES = _FORMAT["limits"]["file_bytes"]
+
+
+def _atomic_write(path: str, text: str) -> None:
+    """Write `text` to `path` through a temporary file in its folder and a rename, so a
+    reader never sees half a file."""
+    import tempfile
+
+    folder = os.path.dirname(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".tmp", dir=folder)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
 
 
 class _Refused(Exception):
@@ -72,16 +91,16 @@ def _source_document(source: str, size: tuple[int, int]) -> dict:
     """The shader-file document of an effect name or a shader file path."""
     if source.endswith(".json") or os.sep in source:
         with open(source, "rb") as f:
-            data = f.read(_shaderfile.LIMITS["file_bytes"] + 1)
-        _shaderfile.parse_shader(data)  # validates (never executes anything)
+            data = f.read(FILE_BYTES + 1)
+        js.parse_shader(data)  # validates (never executes anything)
         return json.loads(data)
     from jaxshade import effects
 
     if source not in effects.names():
         raise ValueError(f"unknown effect {source!r}; valid effects: {', '.join(effects.names())}")
     fx = effects.get(source)
-    scene = _shaderfile.effect_scene(fx, size)
-    return _shaderfile.shader_document(fx, scene=scene, name=source)
+    scene = js.effect_scene(fx, size)
+    return js.shader_document(fx, scene=scene, name=source)
 
 
 class Lab:
@@ -141,7 +160,7 @@ class Lab:
             }  # fmt: skip
             return {"version": self.version, "doc": self.doc, "name": self.name,
                     "info": {str(k): v for k, v in _graph.node_info(sc.shader).items()},
-                    "params": params, "multipass": sc.multipass,
+                    "params": params, "multipass": sc.multipass, "drawable": sc.drawable(),
                     "size": list(self.size)}  # fmt: skip
 
     def edit(self, body: dict) -> dict:
@@ -162,8 +181,8 @@ class Lab:
         parts = rel.replace("\\", "/").split("/")
         if ".." in parts:
             raise _Refused(400, f"`path` {rel!r} leaves the lab's folder ('..')")
-        if not rel.endswith(_shaderfile.SUFFIX):
-            raise _Refused(400, f"`path` {rel!r} must end with {_shaderfile.SUFFIX}")
+        if not rel.endswith(SUFFIX):
+            raise _Refused(400, f"`path` {rel!r} must end with {SUFFIX}")
         full = os.path.realpath(os.path.join(self.folder, rel))
         if os.path.commonpath([full, self.folder]) != self.folder:
             raise _Refused(400, f"`path` {rel!r} leads outside the lab's folder (a link)")
@@ -178,7 +197,7 @@ class Lab:
                 break
             dirs[:] = [d for d in dirs if not d.startswith(".")][:64]
             for n in names:
-                if n.endswith(_shaderfile.SUFFIX):
+                if n.endswith(SUFFIX):
                     full = os.path.join(root, n)
                     if os.path.realpath(full).startswith(self.folder + os.sep):
                         out.append(os.path.relpath(full, self.folder).replace(os.sep, "/"))
@@ -198,18 +217,18 @@ class Lab:
                                 for k, v in vals.items()}  # fmt: skip
             text = json.dumps(doc, indent=1)
         os.makedirs(os.path.dirname(full), exist_ok=True)
-        _shaderfile._atomic_write(full, text)
+        _atomic_write(full, text)
         return {"saved": rel}
 
     def load(self, rel: Any) -> dict:
         full = self.path(rel, must_exist=True)
-        if os.path.getsize(full) > _shaderfile.LIMITS["file_bytes"]:
+        if os.path.getsize(full) > FILE_BYTES:
             raise _Refused(413, f"{rel!r} is larger than the shader-file limit")
         with open(full, "rb") as f:
             data = f.read()
         try:
-            _shaderfile.parse_shader(data)
-        except _shaderfile.ShaderFileError as e:
+            js.parse_shader(data)
+        except js.ShaderFileError as e:
             raise _Refused(422, f"{rel}: {e}") from None
         with self.lock:
             self._set(json.loads(data))
@@ -218,15 +237,13 @@ class Lab:
 
     # -- share --------------------------------------------------------------------------
     def share(self, params: dict | None = None) -> dict:
-        from .._share import iframe_snippet, share_page
-
         with self.lock:
             sc = self.scene
         if sc.multipass:
             raise _Refused(422, "a multi-pass scene cannot be shared as a WebGL page yet")
         p = {k: np.asarray(v) for k, v in sc.arrays(params).items()}
-        page = share_page(sc.shader, self.size, params=p, title=self.name)
-        return {"html": page, "snippet": iframe_snippet("page.html", self.size, self.name)}
+        page = js.share_page(sc.shader, self.size, params=p, title=self.name)
+        return {"html": page, "snippet": js.iframe_snippet("page.html", self.size, self.name)}
 
     # -- fit ------------------------------------------------------------------------------
     def fit_start(self, target: np.ndarray, names: list[str], values: dict, steps: int) -> dict:
@@ -245,7 +262,8 @@ class Lab:
             if not names:
                 raise _Refused(400, "tick at least one parameter to fit")
             start = {k: np.asarray(v) for k, v in sc.arrays(values).items()}
-            job: dict[str, Any] = {"state": "running", "steps": 0, "losses": [], "error": None,
+            job: dict[str, Any] = {"state": "running", "steps": 0, "losses": [], "levels": [],
+                                   "loss": None, "error": None,
                                    "params": {k: np.asarray(v).reshape(-1).tolist()
                                               for k, v in start.items()},
                                    "cancel": threading.Event(),
@@ -262,24 +280,29 @@ class Lab:
         if "antialias" in scene:
             kw["antialias"] = scene["antialias"]
 
+        def progress(p) -> bool:
+            # fit's callback, after every entry of its history (every solver step of
+            # every pyramid level): the page polls what it sets; True stops the fit
+            with self.lock:
+                job["steps"] = int(p.step)
+                loss = float(p.loss)  # JSON has no NaN: a non-finite loss is null
+                job["losses"].append(loss if np.isfinite(loss) else None)
+                job["levels"].append(list(p.level))
+                job["params"].update({k: np.asarray(v, np.float64).reshape(-1).tolist()
+                                      for k, v in p.params.items() if k in names})  # fmt: skip
+            return job["cancel"].is_set()
+
         def run() -> None:
-            init = dict(start)
-            chunk = 4  # solver steps per call of fit: the progress and cancel granularity
             try:
-                while job["steps"] < steps and not job["cancel"].is_set():
-                    res = _fit.fit(sh, mesh, cam, target, params=names, init=init,
-                                   size=self.size, max_steps=chunk, progress=False,
-                                   **kw)  # fmt: skip
-                    init.update({k: np.asarray(v) for k, v in res.params.items()})
-                    with self.lock:
-                        job["steps"] += max(int(res.steps), 1)
-                        loss = float(res.loss)  # JSON has no NaN: a non-finite loss is null
-                        job["losses"].append(loss if np.isfinite(loss) else None)
-                        job["params"].update({k: np.asarray(v, np.float64).reshape(-1).tolist()
-                                              for k, v in res.params.items()})  # fmt: skip
-                    if res.success and int(res.steps) < chunk:
-                        break
-                job["state"] = "cancelled" if job["cancel"].is_set() else "done"
+                res = _fit.fit(sh, mesh, cam, target, params=names, init=dict(start),
+                               size=self.size, max_steps=steps, progress=False,
+                               callback=progress, **kw)  # fmt: skip
+                with self.lock:  # the result: the best point (a cancelled fit's too)
+                    job["steps"] = int(res.steps)
+                    job["params"].update({k: np.asarray(v, np.float64).reshape(-1).tolist()
+                                          for k, v in res.params.items()})  # fmt: skip
+                    job["loss"] = float(res.loss)
+                    job["state"] = "cancelled" if job["cancel"].is_set() else "done"
             except Exception as e:  # the page shows it; the server keeps serving
                 job["state"], job["error"] = "failed", f"{type(e).__name__}: {e}"
 
@@ -290,7 +313,15 @@ class Lab:
         with self.lock:
             job = self.fit_job
             if job is None:
-                return {"state": "idle", "steps": 0, "losses": [], "params": {}, "error": None}
+                return {
+                    "state": "idle",
+                    "steps": 0,
+                    "losses": [],
+                    "levels": [],
+                    "loss": None,
+                    "params": {},
+                    "error": None,
+                }
             return _json_safe({k: copy.deepcopy(v) for k, v in job.items() if k != "cancel"})
 
     def fit_cancel(self) -> dict:

@@ -91,7 +91,7 @@
       N.prototype.onConnectionsChange = function () { onEdit(); };
       N.prototype.onDrawBackground = drawThumb;
       N.prototype.onDrawForeground = drawError;
-      N.prototype.onSelected = function () { showBig(this); };
+      N.prototype.onSelected = function () { if (this.preview) showBig(this); else browse(this); };
       LiteGraph.registerNodeType("jaxshade/" + op, N);
     }
     function Out() {
@@ -476,6 +476,24 @@
     if (sel.length) showBig(sel[sel.length - 1]);
   }
 
+  // a selected node without a preview: fetch its value once (not kept up to date like the
+  // Preview button's nodes); every node is one call of the same compiled function
+  async function browse(node) {
+    const id = node.properties.jsid;
+    if (id === null || id === undefined || !S.graph || !S.graph.drawable.includes(id)) return;
+    const r = await call("POST", "api/preview", { nodes: [id], params: JSON.parse(JSON.stringify(S.values)) });
+    if (!r.ok) { status("preview: " + r.data.error, true); return; }
+    S.previewTraces = r.data.traces;
+    const p = r.data.previews[String(id)];
+    if (!p) return;
+    const img = new Image();
+    await new Promise((res) => { img.onload = res; img.onerror = res; img.src = p.png; });
+    p.img = img;
+    const n = byJs(id);
+    if (n) { n.preview = p; if (n.size[1] < 90) n.size[1] += 72; C.setDirty(true, true); showBig(n); }
+    S.browsed = (S.browsed || 0) + 1;
+  }
+
   function showBig(node) {
     const p = node && node.preview;
     if (!p) return;
@@ -524,7 +542,9 @@
     $("fitstate").textContent = j.state;
     $("fitsteps").textContent = j.steps;
     const last = j.losses.length ? j.losses[j.losses.length - 1] : undefined;
-    $("fitloss").textContent = last === undefined ? "–" : last === null ? "not finite" : last.toExponential(3);
+    const level = j.levels && j.levels.length ? j.levels[j.levels.length - 1] : null;
+    $("fitloss").textContent = (last === undefined ? "–" : last === null ? "not finite" : last.toExponential(3)) +
+      (level ? " at " + level.join("x") : "");
     drawLoss(j.losses);
     let moved = false;
     for (const k of S.fitNames || []) {
