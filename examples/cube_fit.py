@@ -1,8 +1,7 @@
 """Fit a cube's vertex positions and colours from random views, as nvdiffrast's cube
 sample trains (samples/torch/cube.py): every step renders the reference cube from a new
-random camera (the target) and takes one Adam step (`solver="auto"` picks it for a
-view sampler; its step size an optax schedule) on the fitted cube seen from the same
-camera.
+random camera (the target) and takes one Adam step (`solver=fit.Adam(view_sampler=...)`;
+its step size an optax schedule) on the fitted cube seen from the same camera.
 
 The cube has 8 shared vertices, 12 triangles and one colour per vertex; the fit starts
 from the vertices moved by Gaussian noise and from random colours. Images are 16 x 16.
@@ -75,7 +74,7 @@ def main(steps: int = 300, size: int = 16, seed: int = 0, progress: bool = True)
     schedule = optax.cosine_decay_schedule(0.08, steps, alpha=0.05)
     t0 = time.perf_counter()
     res = fit.fit(shader, start, params=["mesh.positions", "mesh.colors"], size=(size, size),
-                  view_sampler=view, steps=steps, learning_rate=schedule,
+                  solver=fit.Adam(view_sampler=view, steps=steps, learning_rate=schedule),
                   progress=progress)  # fmt: skip
     seconds = time.perf_counter() - t0
     rms = lambda a, b: float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2)))

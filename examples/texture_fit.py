@@ -1,6 +1,7 @@
 """Fit a texture from several views, with Adam: an 8 x 8 RGB texture on a square seen
 by four cameras at 32 x 32, from a uniform grey start. 192 unknowns are too many for
-Levenberg-Marquardt's Jacobians to be cheap, so solver="auto" picks Adam.
+Levenberg-Marquardt's Jacobians to be cheap, so solver="auto" would pick Adam; its
+options (steps, learning rate) are given as `solver=fit.Adam(...)`.
 
     python examples/texture_fit.py [--steps N] [--size S]
 
@@ -50,7 +51,7 @@ def main(steps: int = 300, size: int = 32, texels: int = 8, seed: int = 0,
                for c in cams]  # fmt: skip
     t0 = time.perf_counter()
     res = fit.fit(shader, mesh, cameras=cams, targets=targets, params=["texture.albedo"],
-                  textures={"albedo": start}, steps=steps, learning_rate=0.1,
+                  textures={"albedo": start}, solver=fit.Adam(steps=steps, learning_rate=0.1),
                   progress=progress)  # fmt: skip
     seconds = time.perf_counter() - t0
     fitted = res.textures["albedo"][..., :3]

@@ -15,10 +15,12 @@ under `optimistix.least_squares`.
 """
 
 from ._cli import cli_main as cli_main
-from ._fit import fit as fit
+from ._firstorder import Adam as Adam
+from ._fit import MAX_STEPS as MAX_STEPS, fit as fit
 from ._lm import LevenbergMarquardt as LevenbergMarquardt
 from ._params import DEFAULT_INTEGER_BOUNDS as DEFAULT_INTEGER_BOUNDS
 from ._problem import downsample as downsample, render_target as render_target
+from ._progress import FitProgress as FitProgress
 from ._report import report_image as report_image
 from ._result import FitResult as FitResult
 from ._scene import (
@@ -35,10 +37,13 @@ from ._solve import (
 
 __all__ = [
     "AUTO_LM_MAX",
+    "Adam",
     "DEFAULT_INTEGER_BOUNDS",
     "SOLVERS",
+    "FitProgress",
     "FitResult",
     "LevenbergMarquardt",
+    "MAX_STEPS",
     "SCENE_FIELDS",
     "cli_main",
     "downsample",

@@ -14,6 +14,7 @@ import time as _time
 from collections.abc import Callable
 from typing import Any
 
+from ._firstorder import Adam
 from ._fit import fit
 from ._params import canonical
 from ._solve import SOLVERS
@@ -96,6 +97,11 @@ def cli_main(
             return _fail(args, f"cannot read the target {args.target!r}: {e}")
         h, w = target.shape[:2]
         camera = effect.default_camera(aspect=w / h)
+        # --max-steps: the most steps of each solve, or Adam's number of steps.
+        steps = None if getattr(args, "max_steps", None) is None else int(args.max_steps)
+        solver: Any = args.solver
+        if solver == "adam":
+            solver, steps = Adam(steps=steps), None
         t0 = _time.perf_counter()
         res = fit(
             effect,
@@ -104,8 +110,8 @@ def cli_main(
             target,
             params=names,
             init=init,
-            solver=args.solver,
-            max_steps=int(args.max_steps),
+            solver=solver,
+            max_steps=steps,
             report=args.report if getattr(args, "writer", True) else None,
             devices=getattr(args, "devices", None),
             supersample=int(_or(getattr(args, "supersample", None), 1)),

@@ -35,7 +35,15 @@ import optimistix as optx
 import jaxshade as js
 
 
-__all__ = ["DEFAULT_LEARNING_RATE", "DEFAULT_STEPS", "TRACES", "make_optimiser", "run", "sampler"]
+__all__ = [
+    "DEFAULT_LEARNING_RATE",
+    "DEFAULT_STEPS",
+    "TRACES",
+    "Adam",
+    "make_optimiser",
+    "run",
+    "sampler",
+]
 
 DEFAULT_LEARNING_RATE = 0.05
 """Adam's step size in z, the unconstrained variables (`fit._params`): a unit of z is
@@ -44,6 +52,88 @@ the logit of its place in the bounds."""
 
 DEFAULT_STEPS = 200
 """First-order steps when `steps` is not given."""
+
+
+@dataclass(frozen=True)
+class Adam:
+    """`fit`'s first-order solver and its options: `fit.fit(..., solver=fit.Adam(...))`.
+
+    optax's Adam through `optimistix.OptaxMinimiser`, for variables too large for
+    Levenberg-Marquardt's Jacobians (a texture, a mesh): each step costs 2 renders (the
+    image and its reverse-mode gradient) whatever the number of fitted scalars.
+    `solver="adam"` is `Adam()`; `solver="auto"` runs `Adam()` above `AUTO_LM_MAX`
+    fitted scalars.
+
+    - `steps`: int >= 1, the number of steps; None: `DEFAULT_STEPS` = 200. (The
+      second-order solvers' `max_steps` does not apply: a stochastic loss has no
+      convergence test, so Adam runs all its steps.)
+    - `learning_rate`: the step size in z, the unconstrained variables (a float > 0 or
+      an optax schedule, a function step -> rate); None: `DEFAULT_LEARNING_RATE` = 0.05.
+    - `seed`: int, seeds the `view_sampler`'s keys.
+    - `view_sampler`: a new view every step, as nvdiffrast's samples train: a callable
+      (step: int, key: a JAX PRNG key) -> (camera, target (H, W, C)), called with
+      `jax.random.fold_in(PRNGKey(seed), step)`, or a sequence of (camera, target)
+      pairs drawn at random (`sampler`). Then `fit` takes no `target`/`targets`/
+      `cameras`, and its start and final losses are the mean over `EVAL_VIEWS` held-out
+      sampled views.
+    - `optimiser`: an `optax.GradientTransformation` to run in Adam's place (say
+      `optax.sgd(0.1)`; it carries its own rate, so `learning_rate` must stay None);
+      None: `optax.adam(learning_rate)`. (An optax transformation passed as `fit`'s
+      `solver` is `Adam(optimiser=it)`.)
+
+    **Raises:** `ValueError` (or `TypeError`) naming the field, for a `steps` that is not
+    an int >= 1, a `learning_rate` that is neither a positive float nor callable, a
+    non-integer `seed`, or a `learning_rate` given with an `optimiser`.
+    """
+
+    steps: int | None = None
+    learning_rate: Any = None
+    seed: int = 0
+    view_sampler: Any = None
+    optimiser: Any = None
+
+    def __post_init__(self):
+        n = self.steps
+        if n is not None and (isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1):
+            raise ValueError(f"fit.Adam(steps=...) must be an integer >= 1 or None, got {n!r}")
+        lr = self.learning_rate
+        if lr is not None and not callable(lr):
+            ok = isinstance(lr, int | float | np.floating | np.integer) and not isinstance(lr, bool)
+            if not ok or not (math.isfinite(float(lr)) and float(lr) > 0):
+                raise ValueError(
+                    "fit.Adam(learning_rate=...) must be a float > 0 or an optax schedule "
+                    f"(a function step -> rate), got {lr!r}"
+                )
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer):
+            raise TypeError(f"fit.Adam(seed=...) must be an integer, got {self.seed!r}")
+        opt = self.optimiser
+        if opt is not None:
+            if not (hasattr(opt, "init") and hasattr(opt, "update")):
+                raise TypeError(
+                    "fit.Adam(optimiser=...) must be an optax.GradientTransformation, got a "
+                    f"{type(opt).__name__}"
+                )
+            if lr is not None:
+                raise ValueError(
+                    "fit.Adam(learning_rate=...) is for optax.adam: an `optimiser` carries its "
+                    "own rate (e.g. optax.sgd(0.1)); leave learning_rate None"
+                )
+
+    @property
+    def n_steps(self) -> int:
+        """`steps`, or `DEFAULT_STEPS` when None."""
+        return DEFAULT_STEPS if self.steps is None else int(self.steps)
+
+    @property
+    def rate(self) -> Any:
+        """`learning_rate`, or `DEFAULT_LEARNING_RATE` when None."""
+        return DEFAULT_LEARNING_RATE if self.learning_rate is None else self.learning_rate
+
+    @property
+    def name(self) -> str:
+        """ "adam", or "optax" with an `optimiser`."""
+        return "adam" if self.optimiser is None else "optax"
+
 
 TRACES = {"step": 0}
 """Incremented each time the first-order step is traced (tests count retraces)."""
@@ -104,14 +194,15 @@ def run(
     *,
     solver: Any = "adam",
     learning_rate: Any = DEFAULT_LEARNING_RATE,
-    on_step: Callable[[int, float], None] | None = None,
+    on_step: Callable[[int, float, np.ndarray], None] | None = None,
 ) -> FirstOrder:
     """Minimise `fn(z, data)[0]` from `z0` (k,) by `steps` first-order steps.
 
     - `fn`: an `equinox.Module` (or any hashable callable) (z, data) -> (loss (), aux).
     - `data_at(i)`: the data (a pytree of arrays, one structure for every i) of step i.
     - `solver`, `learning_rate`: see `make_optimiser`.
-    - `on_step(i, loss)`: called after each step with its loss.
+    - `on_step(i, loss, z)`: called after each step with its loss and the point (k,)
+      float32 NumPy it was evaluated at (the point the step started from).
     """
     opt = make_optimiser(solver, learning_rate)
     y = jnp.asarray(np.asarray(z0, np.float32))
@@ -128,7 +219,7 @@ def run(
         out.z = np.asarray(y)  # its loss is finite
         out.history.append(loss)
         if on_step is not None:
-            on_step(i, loss)
+            on_step(i, loss, out.z)
         if not bool(finite):
             out.status = (
                 f"stopped at step {i + 1}: non-finite value: the next point is not finite "
@@ -257,7 +348,8 @@ def solve(sess, z, tf, *, steps: int, solver, learning_rate, sample=None) -> tup
         return float(np.mean(vals))
 
     start = evaluate(z)
-    sess.log(start)
+    phase = solver if isinstance(solver, str) else "optax"
+    sess.log(start, None, z, tf, "start")
     if not math.isfinite(start):
         status = (
             f"stopped at the start: non-finite loss ({start}) at the start values; check "
@@ -267,15 +359,15 @@ def solve(sess, z, tf, *, steps: int, solver, learning_rate, sample=None) -> tup
 
     logged = [0]
 
-    def on_step(i, loss):
+    def on_step(i, loss, zi):
         logged[0] += 1
         sess.steps += 1
         sess.renders += 2
-        sess.log(loss)
+        sess.log(loss, None, zi, tf, phase)
         sess.bar.update(1)
         sess.bar.set_postfix(loss=f"{loss:.3e}")
 
-    sess.bar.set_description(f"fit ({solver if isinstance(solver, str) else 'optax'})")
+    sess.bar.set_description(f"fit ({phase})")
     out = run(fn, z, data_at, steps, solver=solver, learning_rate=learning_rate,
               on_step=on_step)  # fmt: skip
     sess.steps += out.steps - logged[0]  # a step whose loss was not finite: not logged

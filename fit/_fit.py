@@ -10,6 +10,9 @@ iteration loop, the solution):
 - `_solve.py`: the solve: the solvers' compiled steps, the pyramid levels, the session
   of one fit (solves, scans, history, render counts) and its phases (`_run`);
 - `_integers.py`: the integer search and the freezing of integers;
+- `_starts.py`: several start points scored in one batch (`starts=`);
+- `_progress.py`: `FitProgress` and the `callback=` hook (stopping at the best point);
+- `_firstorder.py`: `Adam` (the first-order solver's options) and its loop;
 - `_result.py`: `FitResult`;
 - `_params.py`: named parameters <-> the flat unconstrained vector z (bounds);
 - `_lm.py`: `LevenbergMarquardt`, the default solver;
@@ -21,7 +24,7 @@ from __future__ import annotations
 import math
 import os
 import time as _time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import jax.numpy as jnp
@@ -33,7 +36,7 @@ import jaxshade as js
 from jaxshade._shader import program_of
 from jaxshade._states import antialias_mode
 
-from . import _firstorder, _scene
+from . import _firstorder, _progress, _scene, _starts
 from ._params import pack
 from ._problem import (
     _base_data,
@@ -55,9 +58,33 @@ __all__ = ["SOLVERS", "FitResult", "downsample", "fit", "pyramid_levels", "rende
 _RENDER_KWARGS = ("textures", "time", "transform", "culling", "antialias")
 
 
-def _check_options(solver, integer_search, supersample, pyramid, max_steps, kwargs) -> None:
-    if solver not in SOLVERS:
-        raise ValueError(f"unknown solver {solver!r}; valid solvers: {', '.join(SOLVERS)}")
+MAX_STEPS = 100
+"""The most steps of each continuous solve when `max_steps` is None."""
+
+_MOVED = ("steps", "learning_rate", "seed", "view_sampler")  # now fields of `fit.Adam`
+
+
+def _solver_option(solver) -> tuple[str, _firstorder.Adam | None]:
+    """(the solver's name, its `Adam` options or None): `solver` is a name of `SOLVERS`
+    ("adam": `Adam()`), an `Adam`, or an optax GradientTransformation."""
+    if isinstance(solver, _firstorder.Adam):
+        return "adam", solver
+    if isinstance(solver, str):
+        if solver not in SOLVERS:
+            raise ValueError(
+                f"unknown solver {solver!r}; valid solvers: {', '.join(SOLVERS)}, or "
+                "fit.Adam(...) for the first-order one's options"
+            )
+        return solver, (_firstorder.Adam() if solver == "adam" else None)
+    if hasattr(solver, "init") and hasattr(solver, "update"):  # optax GradientTransformation
+        return "adam", _firstorder.Adam(optimiser=solver)
+    raise TypeError(
+        f"`solver` must be one of {', '.join(SOLVERS)}, a fit.Adam(...) or an optax "
+        f"GradientTransformation, got a {type(solver).__name__}"
+    )
+
+
+def _check_options(integer_search, supersample, pyramid, max_steps, kwargs) -> None:
     if integer_search not in ("auto", "fixed"):
         raise ValueError(f"`integer_search` must be 'auto' or 'fixed', got {integer_search!r}")
     if pyramid in ("auto", None):
@@ -65,12 +92,18 @@ def _check_options(solver, integer_search, supersample, pyramid, max_steps, kwar
     for name, v, least in (
         ("supersample", supersample, 1),
         ("pyramid", pyramid, 1),
-        ("max_steps", max_steps, 0),
+        ("max_steps", MAX_STEPS if max_steps is None else max_steps, 0),
     ):
         if not isinstance(v, int | np.integer) or v < least:
             also = ' or "auto"' if name == "pyramid" else ""
             raise ValueError(f"`{name}` must be an integer >= {least}{also}, got {v!r}")
     bad = sorted(set(kwargs) - set(_RENDER_KWARGS))
+    moved = [k for k in bad if k in _MOVED]
+    if moved:
+        raise TypeError(
+            f"fit() got {', '.join(f'`{k}`' for k in moved)}: the first-order solver's "
+            f"options are fields of fit.Adam now: solver=fit.Adam({moved[0]}=...)"
+        )
     if bad:
         raise TypeError(
             f"fit() got unexpected keyword argument(s) {bad}; the render keywords that "
@@ -100,14 +133,14 @@ def fit(
     size: tuple[int, int] | None = None,
     background: Float[ArrayLike, "4"] = (0.0, 0.0, 0.0, 1.0),
     *,
-    solver: Any = "auto",
+    solver: str | _firstorder.Adam | Any = "auto",
     bounds: Mapping[str, tuple] | None = None,
     mask: Float[ArrayLike, "H W"] | None = None,
     pyramid: int | str | None = None,
     cameras: Sequence[js.Camera] | None = None,
     targets: Sequence[Float[ArrayLike, "H W C"] | str | os.PathLike] | None = None,
     times: Sequence[float] | None = None,
-    max_steps: int = 100,
+    max_steps: int | None = None,
     rtol: float = 1e-6,
     atol: float = 1e-8,
     floor: float | None = None,
@@ -116,10 +149,8 @@ def fit(
     progress: bool = True,
     report: str | os.PathLike | None = None,
     devices: int | Sequence[Any] | None = None,
-    view_sampler: Any = None,
-    steps: int | None = None,
-    learning_rate: Any = _firstorder.DEFAULT_LEARNING_RATE,
-    seed: int = 0,
+    callback: Callable[[_progress.FitProgress], bool | None] | None = None,
+    starts: int = 1,
     **render_kwargs,
 ) -> FitResult:
     """Fit named parameters of `shader` so that its renders match target images.
@@ -136,7 +167,11 @@ def fit(
       defaults. Parameters not fitted stay fixed at their `init` (or default).
     - `size`: (W, H); default the target's. A different size is an error.
     - `background`: RGBA behind the mesh, as for `render`.
-    - `solver`: one of `SOLVERS` (see the module docstring).
+    - `solver`: a name of `SOLVERS` ("auto", "levenberg-marquardt", "bfgs",
+      "nelder-mead", "adam"; see `fit._solve`), or `fit.Adam(steps=..., learning_rate=...,
+      seed=..., view_sampler=...)`, the first-order solver with its options (a new
+      view every step: `view_sampler`; then no `target`/`targets`/`cameras`), or an
+      optax `GradientTransformation` (`fit.Adam(optimiser=it)`).
     - `bounds`: {name: (lo, hi)} (None for an open side), replacing the shader's declared
       bounds. They hold by a smooth change of variables (`jaxshade.fit._params`), so the
       solvers stay unconstrained. An integer parameter without bounds is searched in
@@ -156,7 +191,8 @@ def fit(
     - `cameras`, `targets`, `times`: several views fitted at once (their residuals are
       stacked): `targets` has one image per view, `cameras` one camera per view (default
       `camera` for all) and `times` one time per view (default the `time` keyword).
-    - `max_steps`: the most steps of each continuous solve (per pyramid level and phase).
+    - `max_steps`: the most steps of each second-order solve (per pyramid level and
+      phase); None: `MAX_STEPS` = 100. Not for Adam, which runs its `Adam.steps`.
     - `rtol`, `atol`: the solver's termination tolerances.
     - `floor`: the loss at or below which a converged fit is a success (`FitResult`'s
       `success`); None: 5% (`fit._result.FLOOR_RTOL`) of the loss between the target
@@ -177,13 +213,21 @@ def fit(
       (`jax.sharding`, docs/scale-out.md): None (every device of `jax.devices()`, over
       every process of a `jax.distributed` run), an int n (the first n), or a list of
       `jax.Device`s. One device, or one view: the views are rendered one after another.
-    - `view_sampler`: a new view every step, for the first-order solver: a callable
-      (step: int, key: a JAX PRNG key) -> (camera, target (H, W, C)), or a sequence of
-      (camera, target) pairs drawn at random (`fit._firstorder.sampler`; `seed` seeds
-      the keys). Not with `target`/`targets`/`cameras`: the start and final losses are
-      then the mean over held-out sampled views.
-    - `steps`: the first-order solver's number of steps (default 200); `learning_rate`:
-      its step size in the unconstrained variables (a float or an optax schedule).
+    - `callback`: a function (progress: `FitProgress`) -> bool | None, called on the
+      host after every entry of the result's `history` (the start check, every solver
+      step of every phase and pyramid level, every integer search, the Adam steps), so
+      its `progress.loss` values are `history` in order. Returning True stops the fit at
+      once: the result has `success=False`, a `status` starting "stopped by the
+      callback", and the best point so far (the least full-size loss logged; before any
+      full-size entry, or with a `view_sampler`, the latest), whose full-size `loss` it
+      reports (one more render when that point was on a coarse level). An exception it
+      raises propagates unchanged. (docs/fitting.md, "Watching and stopping a fit".)
+    - `starts`: N >= 1 start points: the start (`init` over the defaults) and N - 1
+      drawn inside the bounds (seeded: the same N gives the same points; integers
+      keep their start; `fit._starts`), scored in one batched render at the first
+      pyramid level (sharded over `devices` like the integer candidates); the fit goes
+      on from the best.
+      `res.start_losses` has their losses, `res.start_index` the one chosen.
     - `render_kwargs`: `textures`, `time`, `transform`, `culling`, `antialias`, passed
       to `render`.
 
@@ -194,8 +238,7 @@ def fit(
     and texels default to [0, 1], the field of view to [1, 179] degrees), and
     `res.mesh`, `res.camera`, `res.transform`, `res.textures` are the fitted objects.
     solver="auto" (the default) runs Levenberg-Marquardt for up to `AUTO_LM_MAX` = 64
-    fitted scalars and "adam" (optax through `optimistix.OptaxMinimiser`) above, or
-    with a `view_sampler`; an optax `GradientTransformation` is accepted as `solver` too.
+    fitted scalars and `fit.Adam()` (optax through `optimistix.OptaxMinimiser`) above.
 
     Integer parameters (`ParamInfo.integer`, e.g. cel shading's `levels`), with
     integer_search="auto": a relaxed solve (each integer a continuous value), a local
@@ -217,20 +260,21 @@ def fit(
     t_start = _time.perf_counter()
     prog = program_of(shader)  # a shader's own graph-build errors reach the user as they are
     infos = {p.name: p for p in prog.params}
-    optax_solver = not isinstance(solver, str)  # an optax GradientTransformation
-    _check_options("adam" if optax_solver else solver, integer_search, supersample, pyramid,
-                   max_steps, render_kwargs)  # fmt: skip
-    names, starts, bnds, sc_starts, sc_bnds = _scene.split_inputs(
+    name, adam = _solver_option(solver)
+    _check_options(integer_search, supersample, pyramid, max_steps, render_kwargs)
+    if isinstance(starts, bool) or not isinstance(starts, int | np.integer) or starts < 1:
+        raise ValueError(f"`starts` must be an integer >= 1, got {starts!r}")
+    names, values0, bnds, sc_starts, sc_bnds = _scene.split_inputs(
         prog, params, init, bounds, mesh, camera, render_kwargs.get("textures")
     )
     sample = None
-    if view_sampler is not None:
+    if adam is not None and adam.view_sampler is not None:
         if target is not None or targets is not None or cameras is not None:
             raise ValueError(
-                "give either `view_sampler` or `target`/`targets`/`cameras`, not both: the "
-                "sampler gives every step its view"
+                "give either fit.Adam(view_sampler=...) or `target`/`targets`/`cameras`, "
+                "not both: the sampler gives every step its view"
             )
-        sample, _ = _firstorder.sampler(view_sampler, seed)
+        sample, _ = _firstorder.sampler(adam.view_sampler, adam.seed)
         camera, target = sample(0)
     cameras, targets, times = _views_input(camera, target, cameras, targets, times, render_kwargs)
     if any(n.startswith("camera.") for n in sc_starts) and (len(cameras) > 1 or sample):
@@ -241,25 +285,44 @@ def fit(
     full = _check_size(size, targets)
     mask_arr = _check_mask(mask, full[1], full[0])
     channels = targets[0].shape[-1]
-    base = _base_data(starts, names, mesh, background, render_kwargs)
-    fitted_starts = {n: starts[n] for n in names}
+    base = _base_data(values0, names, mesh, background, render_kwargs)
+    fitted_starts = {n: values0[n] for n in names}
     fitted_starts.update({n: v.reshape(-1) for n, v in sc_starts.items()})
     packing, tf, z = pack(fitted_starts, {**bnds, **sc_bnds})
     scene = _scene.Scene.of(sc_starts)
-    ran = "adam" if optax_solver else resolve_solver(solver, packing.size, sample is not None)
+    ran = resolve_solver(name, packing.size, sample is not None)
     first_order = ran == "adam"
+    if first_order and adam is None:  # "auto" above AUTO_LM_MAX scalars
+        adam = _firstorder.Adam()
+    if first_order and max_steps is not None:
+        picked = (
+            "" if name == "adam" else f" (solver={name!r} picked it for {packing.size} scalars)"
+        )
+        raise ValueError(
+            f"`max_steps` bounds the second-order solvers' solves, not Adam{picked}: give "
+            "its number of steps as solver=fit.Adam(steps=...)"
+        )
     if pyramid is None:  # the default: coarse to fine, but for the first-order solver
         pyramid = 1 if first_order else "auto"
     if first_order and _level_sizes(full, pyramid) != [full]:
         raise ValueError("`pyramid` is for the second-order solvers; the first-order one "
                          "(adam) runs at full size: pass pyramid=1")  # fmt: skip
-    if not first_order and (sample is not None or steps is not None):
-        what = "`view_sampler`" if sample is not None else "`steps`"
-        raise ValueError(
-            f"{what} is for the first-order solver (solver='adam'), not {ran!r}; "
-            "use max_steps to bound the other solvers"
-        )
     culling = render_kwargs.get("culling") or getattr(shader, "culling", "back")
+    tracker = None
+    if callback is not None:
+        if not callable(callback):
+            raise TypeError(
+                "`callback` must be a function (FitProgress) -> bool | None, got a "
+                f"{type(callback).__name__}"
+            )
+        shapes = {n: tuple(infos[n].shape) for n in names}
+        shapes.update({n: tuple(np.shape(sc_starts[n])) for n in scene.names})
+
+        def natural(zz, tff) -> dict[str, np.ndarray]:
+            vals = packing.from_z(jnp.asarray(zz), tff)
+            return {n: np.asarray(v, np.float32).reshape(shapes[n]) for n, v in vals.items()}
+
+        tracker = _progress._Tracker(callback, natural, full, sample is None, t_start)
 
     from tqdm.auto import tqdm
 
@@ -274,7 +337,7 @@ def fit(
         ran,
         rtol,
         atol,
-        max_steps,
+        MAX_STEPS if max_steps is None else max_steps,
         channels,
         culling,
         antialias_mode(render_kwargs.get("antialias", True)),
@@ -283,29 +346,35 @@ def fit(
         views_mesh=meshes[0],
         scene=scene,
         candidates_mesh=meshes[1],
+        tracker=tracker,
     )
     variance = _target_variance(targets, mask_arr, channels)
     floor_loss = _floor(_shift_loss(targets, mask_arr, channels), floor)
     sess.floor = floor_loss
+    ints = [n for n in names if infos[n].integer]
+    start_losses, start_index = [], 0
     try:
-        ints = [n for n in names if infos[n].integer]
+        if starts > 1:  # one batched render of every start, then the best goes on
+            keep = np.zeros(packing.size, bool)  # integers the solve will not search
+            if _starts.KEEP_INTEGERS or first_order or integer_search == "fixed":
+                for n in ints:
+                    keep[packing.slices()[n]] = True
+            first = full if first_order else _level_sizes(full, pyramid)[0]
+            z, losses, start_index = _starts.choose(sess, z, tf, int(starts), first, keep)
+            start_losses = [float(v) for v in losses]
         if first_order:
-            z, tf, success, status, insensitive, loss = _first_order(
-                sess,
-                z,
-                tf,
-                ints,
-                steps,
-                solver if optax_solver else "adam",
-                learning_rate,
-                sample,
-            )
+            assert adam is not None
+            out = _first_order(sess, z, tf, ints, adam, sample)
         else:
-            z, tf, success, status, insensitive, loss = _run(
-                sess, z, tf, ints, bnds, integer_search, _level_sizes(full, pyramid)
-            )
-        if loss is None:  # the end check: the loss at full size
-            loss = sess.jacobian(z, tf).loss
+            out = _run(sess, z, tf, ints, bnds, integer_search, _level_sizes(full, pyramid))
+        z, tf, success, status, insensitive, known = out
+        # The end check, when the last solve does not know its loss at full size.
+        loss = sess.jacobian(z, tf).loss if known is None else float(known)
+    except _progress.Stopped:  # the callback returned True
+        assert tracker is not None
+        z, tf, success, status, insensitive, loss = _stopped(
+            sess, tracker, ints, bnds, sample is not None
+        )
     finally:
         bar.close()
     values = {n: np.asarray(v) for n, v in packing.from_z(jnp.asarray(z), tf).items()}
@@ -328,15 +397,17 @@ def fit(
         renders=sess.renders,
         status=status,
         insensitive=insensitive,
-        start={n: _value(starts[n], infos[n]) for n in infos},
+        start={n: _value(values0[n], infos[n]) for n in infos},
         render_counts=sess.render_counts,
         seconds=_time.perf_counter() - t_start,
         history_sizes=sess.history_sizes,
         forward=sess.statics[2],
         converged=converged,
+        start_losses=start_losses,
+        start_index=start_index,
         floor=floor_loss,
         variance=variance,
-        solver=ran if not optax_solver else "optax",
+        solver=adam.name if adam is not None else ran,
         scene=scene.objects(
             values, mesh, cameras[0], render_kwargs.get("textures"), render_kwargs.get("transform")
         ),  # fmt: skip
@@ -360,7 +431,41 @@ def fit(
     return res
 
 
-def _first_order(sess, z, tf, ints, steps, solver, learning_rate, sample):
+def _stopped(sess, tracker: _progress._Tracker, ints, bnds, sampled: bool):
+    """What `_run` returns, for a fit its callback stopped: the best point so far
+    (`fit._progress`), its integers rounded, and its loss at full size (one render
+    when the kept entry is of a coarse level or had a relaxed integer)."""
+    kept = tracker.kept()
+    tf, rounded = _round_integers(sess.packing, kept.z, kept.tf, ints, bnds)
+    at_full = kept.size == tuple(sess.full) or sampled
+    loss = kept.loss if at_full and not rounded else sess.loss(kept.z, tf)
+    where = (
+        "the latest step's (a view_sampler's views differ)"
+        if sampled
+        else "the least full-size loss logged"
+        if tracker.best is not None
+        else f"the latest, at level {kept.size[0]}x{kept.size[1]}"
+    )
+    status = (
+        f"stopped by the callback at {tracker.stopped_at}; the result is the best point "
+        f"so far ({where}, {kept.phase})"
+    )
+    return kept.z, tf, False, status, [], loss
+
+
+def _round_integers(packing, z, tf, ints, bnds):
+    """(tf with each integer of `ints` frozen at its value at z rounded into its bounds,
+    whether that changed any: a relaxed integer of a stopped fit)."""
+    slices, values, changed = packing.slices(), packing.from_z(jnp.asarray(z), tf), False
+    for n in ints:
+        v = float(np.asarray(values[n])[0])
+        r = float(np.clip(np.round(v), math.ceil(bnds[n][0]), math.floor(bnds[n][1])))
+        changed = changed or r != v
+        tf = tf.freeze(slices[n], r)
+    return tf, changed
+
+
+def _first_order(sess, z, tf, ints, adam: _firstorder.Adam, sample):
     """The first-order fit (`fit._firstorder.solve`), integers held at their starts
     (rounded): no discrete search runs between gradient steps. Returns what `_run`
     does."""
@@ -370,11 +475,9 @@ def _first_order(sess, z, tf, ints, steps, solver, learning_rate, sample):
         for n in ints:
             tf = tf.freeze(slices[n], float(np.round(np.asarray(x[n])[0])))
         notes.append(f"integer parameters held at their starts: {', '.join(ints)}")
-    n = _firstorder.DEFAULT_STEPS if steps is None else steps
-    if not isinstance(n, int | np.integer) or n < 1:
-        raise ValueError(f"`steps` must be an integer >= 1, got {steps!r}")
+    solver = "adam" if adam.optimiser is None else adam.optimiser
     z, success, status, loss = _firstorder.solve(
-        sess, z, tf, steps=int(n), solver=solver, learning_rate=learning_rate, sample=sample
+        sess, z, tf, steps=adam.n_steps, solver=solver, learning_rate=adam.rate, sample=sample
     )
     return z, tf, success, "; ".join([status, *notes]), [], loss
 

@@ -95,7 +95,7 @@ def _search_integer(sess: _Session, z, tf, name, lo, hi, size=None, near=None) -
             cand = cand[(cand >= best - stride) & (cand <= best + stride)]
         best = score(cand)
     if math.isfinite(losses[best]):  # a point of the fit: in the history
-        sess.log(losses[best], size)
+        sess.log(losses[best], size, z, tf, f"integer search ({name})", frozen=(name, best))
     return best
 
 

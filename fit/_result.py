@@ -79,6 +79,9 @@ class FitResult:
       `render(shader, res.mesh, res.camera, size, res.all_params(), res.textures,
       transform=res.transform)`.
     - `solver`: the solver that ran (what solver="auto" chose).
+    - `start_losses`: with `fit(starts=N)`, N > 1, the loss of each start point at the
+      first pyramid level (index 0: the given start), scored in one batch; else [].
+    - `start_index`: the start the fit went on from (the least of `start_losses`).
     """
 
     params: dict[str, Any]
@@ -97,6 +100,8 @@ class FitResult:
     solver: str = ""
     scene: dict[str, Any] = field(default_factory=dict, repr=False)  # `fit._scene` objects
     converged: bool = False
+    start_losses: list[float] = field(default_factory=list)
+    start_index: int = 0
     floor: float = 0.0
     variance: float = 0.0
 

@@ -123,6 +123,12 @@ def _jacobian(problem: _Problem, z, data):
 
 
 @eqx.filter_jit
+def _loss_at(problem: _Problem, z, data):
+    """The loss () at z: one render."""
+    return problem.loss(z, data)
+
+
+@eqx.filter_jit
 def _scan_loss(problem: _Problem, z, data, start: int, stop: int, value):
     """The loss () with z's components start:stop frozen at `value` (): one render,
     one compiled call per candidate (BENCHMARKS.md: batching them was no faster)."""
@@ -292,6 +298,7 @@ class _Session:
         views_mesh=None,
         scene: Scene | None = None,
         candidates_mesh=None,
+        tracker=None,
     ):
         self.prog, self.packing, self.base, self.views_of = prog, packing, base, views_of
         self.full, self.solver, self.rtol, self.atol = full, solver, rtol, atol
@@ -307,14 +314,38 @@ class _Session:
         self.renders = 0
         # The success floor (`fit._result._floor`): a fit above it retries its integers.
         self.floor = math.inf
+        # `fit`'s callback (`fit._progress._Tracker`), told of every history entry.
+        self.tracker = tracker
+        self.phase = "solve"  # what `solve` is running, for the callback
         # Per pyramid level: its views and its (H, H), (W, W) box filters.
         self._levels: dict[tuple[int, int], tuple[tuple[_View, ...], jax.Array, jax.Array]] = {}
 
-    def log(self, loss: float, size: tuple[int, int] | None = None) -> None:
+    def log(
+        self,
+        loss: float,
+        size: tuple[int, int] | None,
+        z,
+        tf: Transform,
+        phase: str | None = None,
+        frozen: tuple[str, float] | None = None,
+    ) -> None:
+        """Append a history entry: the loss at z (under `tf`, with the integer `frozen` =
+        (name, value) fixed at that value when given) at pyramid level `size` (full
+        size: None) during `phase` (default: the current solve's), and tell the
+        callback (`fit._progress`; it may raise `Stopped`)."""
         self.history.append(loss)
         self.render_counts.append(self.renders)
         w, h = self.full if size is None else size
         self.history_sizes.append((int(w), int(h)))
+        if self.tracker is not None:
+            if frozen is not None:
+                tf = tf.freeze(self.packing.slices()[frozen[0]], float(frozen[1]))
+            self.tracker.log(self, loss, (w, h), z, tf, self.phase if phase is None else phase)
+
+    def loss(self, z, tf) -> float:
+        """The loss at z at full size: one render (no derivative)."""
+        self.renders += 1
+        return float(_loss_at(self.problem(), jnp.asarray(z), self.data(self.full, tf)))
 
     def problem(self) -> _Problem:
         return _Problem(self.prog, self.packing, tuple(self.full), *self.statics, scene=self.scene)
@@ -374,6 +405,7 @@ class _Session:
         `rough`: the last level too ends early, as a coarse level does. `start`: the
         residuals and Jacobian already evaluated at z (at `sizes[0]`), for the first level."""
         solved = _Solved(np.asarray(z), True, "")
+        self.phase = label.rstrip(", ") or "solve"
         for j, size in enumerate(sizes):
             level = f"pyramid level {j + 1}/{len(sizes)}, " if len(sizes) > 1 else ""
             tag = f"{label}{level}{size[0]}x{size[1]}"
@@ -444,7 +476,7 @@ class _Session:
                 status = f"stopped at step {self.steps} ({label}): non-finite value: {what}"
                 return solved(False, status, nonfinite=True)
             last_good, loss = np.asarray(_vector(y)), step_loss
-            self.log(loss, size)
+            self.log(loss, size, last_good, tf)
             self.bar.update(1)
             self.bar.set_postfix(loss=f"{loss:.3e}")
             done, result = _solver_terminate(solver, fn, y, data, dynamic, static)
@@ -505,7 +537,7 @@ def _run(sess: _Session, z, tf, ints, bnds, integer_search, sizes):
     # full size (an edge moving inside one block), so zero columns are confirmed there.
     start = sess.jacobian(z, tf, sizes[0])
     start_loss = start.loss
-    sess.log(start_loss, sizes[0])
+    sess.log(start_loss, sizes[0], z, tf, "start")
     frozen = np.asarray(tf.frozen)
     zero = _insensitive(sess.packing, start.jac)
     insensitive = [n for n in zero if not np.all(frozen[slices[n]])]

@@ -462,7 +462,11 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--init", action="append", metavar="NAME=VALUE", help="start values")
     f.add_argument("--mesh")
     f.add_argument("--solver", default="levenberg-marquardt")
-    f.add_argument("--max-steps", type=int, default=100)
+    f.add_argument(
+        "--max-steps", type=int, default=None, metavar="N",
+        help="the most steps of each solve (default 100); with --solver adam, its steps "
+             "(default 200)",
+    )  # fmt: skip
     f.add_argument("--report", help="write a report PNG here")
     f.add_argument(
         "--pyramid", default="auto", metavar="K",

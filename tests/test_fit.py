@@ -231,7 +231,7 @@ class _ScanTable:
         self.scored += [int(v) for v in values]
         return np.array([self.losses[int(v)] for v in values])
 
-    def log(self, loss, size=None):
+    def log(self, loss, size=None, *point, **where):  # (z, tf, phase, frozen): unused here
         self.logged.append(loss)
 
 

@@ -8,6 +8,7 @@ programs; the tests share structures where they can.
 
 import jax
 import numpy as np
+import optax
 import pytest
 from jaxshade.fit import _firstorder, _scene  # pyright: ignore[reportMissingImports]
 from shaders import Flat
@@ -216,8 +217,9 @@ def test_adam_step_compiles_once_over_new_sampled_views():
         return cam, np.asarray(js.render(VCOL, truth, cam, (13, 13)))
 
     before = _firstorder.TRACES["step"]
-    res = fit.fit(VCOL, start, params=["mesh.colors"], view_sampler=view, steps=5,
-                  learning_rate=0.2, progress=False)  # fmt: skip
+    res = fit.fit(VCOL, start, params=["mesh.colors"],
+                  solver=fit.Adam(view_sampler=view, steps=5, learning_rate=0.2),
+                  progress=False)  # fmt: skip
     assert res.solver == "adam"
     assert _firstorder.TRACES["step"] - before == 1
     assert res.steps == 5 and len(res.history) == 6  # the start, then one loss a step
@@ -230,16 +232,31 @@ def test_adam_step_compiles_once_over_new_sampled_views():
     assert np.all((got > 0) & (got < 1))  # the default colour bounds
 
 
-def test_view_sampler_is_for_the_first_order_solver_only():
+def test_first_order_options_are_fields_of_adam_and_wrong_combinations_are_named():
     mesh = colored_plane(1, np.full((4, 3), 0.5))
     cam = js.Camera.look_at()
     pairs = [(cam, np.zeros((4, 4, 4)))]
-    with pytest.raises(ValueError, match="`view_sampler` is for the first-order solver"):
+    with pytest.raises(TypeError, match=r"`view_sampler`.*solver=fit.Adam\(view_sampler="):
         fit.fit(VCOL, mesh, params=["mesh.colors"], view_sampler=pairs,
                 solver="levenberg-marquardt", progress=False)  # fmt: skip
+    with pytest.raises(TypeError, match=r"`learning_rate`, `steps`.*fit.Adam\(learning_rate="):
+        fit.fit(VCOL, mesh, cam, np.zeros((4, 4, 4)), params=["mesh.colors"], steps=3,
+                learning_rate=0.1, progress=False)  # fmt: skip
     with pytest.raises(ValueError, match="not both"):
         fit.fit(VCOL, mesh, cam, np.zeros((4, 4, 4)), params=["mesh.colors"],
-                view_sampler=pairs, progress=False)  # fmt: skip
+                solver=fit.Adam(view_sampler=pairs), progress=False)  # fmt: skip
+    with pytest.raises(ValueError, match=r"`max_steps`.*not Adam.*fit.Adam\(steps="):
+        fit.fit(VCOL, mesh, cam, np.zeros((4, 4, 4)), params=["mesh.colors"],
+                solver="adam", max_steps=5, progress=False)  # fmt: skip
+    with pytest.raises(TypeError, match="`solver` must be one of"):
+        fit.fit(VCOL, mesh, cam, np.zeros((4, 4, 4)), params=["mesh.colors"], solver=3)
+    with pytest.raises(ValueError, match=r"fit.Adam\(steps=...\) must be an integer >= 1"):
+        fit.Adam(steps=0)
+    with pytest.raises(ValueError, match=r"fit.Adam\(learning_rate=...\) must be a float > 0"):
+        fit.Adam(learning_rate=-1.0)
+    with pytest.raises(ValueError, match="carries its own rate"):
+        fit.Adam(optimiser=optax.sgd(0.1), learning_rate=0.1)
+    assert fit.Adam().n_steps == 200 and fit.Adam().rate == 0.05
 
 
 class _LogLoss:
