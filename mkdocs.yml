@@ -74,6 +74,7 @@ nav:
       - The ShaderLab (jaxshade lab): lab.md
       - Command line: cli.md
       - Benchmarks: benchmarks.md
+      - The test suite: testing.md
   - API reference:
       - Rendering: api/rendering.md
       - Meshes and cameras: api/scene.md

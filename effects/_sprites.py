@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 import jax.numpy as jnp
 import numpy as np
+from jax.core import Tracer
 
 import jaxshade as js
 
@@ -281,14 +282,22 @@ def particle_mesh(
     )
 
 
+def _traced(*xs) -> bool:
+    """Whether any of `xs` is a JAX tracer (under jit, vmap or grad): jax.numpy then;
+    NumPy otherwise, since each eager jax.numpy op compiles a small XLA program of its
+    own (the particles' scene set-up spent about 1 s of a first frame there)."""
+    return any(isinstance(x, Tracer) for x in xs)
+
+
 def particle_centres(mesh: js.Mesh, time, lifetime):
-    """(N, 3) centre of each particle of `mesh` at `time` (jnp; traceable): the same
-    motion as the particle shader, offset + velocity * age."""
-    offset = jnp.asarray(mesh.attributes["offset"])[::4]
-    velocity = jnp.asarray(mesh.attributes["velocity"])[::4]
-    phase = jnp.asarray(mesh.attributes["phase"])[::4, 0]
-    lifetime = jnp.asarray(lifetime, jnp.float32).reshape(())
-    age = lifetime * jnp.mod(time / lifetime + phase, 1.0)
+    """(N, 3) centre of each particle of `mesh` at `time` (traceable; NumPy for concrete
+    input): the same motion as the particle shader, offset + velocity * age."""
+    xp = jnp if _traced(time, lifetime, *mesh.attributes.values()) else np
+    offset = xp.asarray(mesh.attributes["offset"])[::4]
+    velocity = xp.asarray(mesh.attributes["velocity"])[::4]
+    phase = xp.asarray(mesh.attributes["phase"])[::4, 0]
+    lifetime = xp.asarray(lifetime, np.float32).reshape(())
+    age = lifetime * xp.mod(xp.asarray(time, np.float32) / lifetime + phase, 1.0)
     return offset + velocity * age[:, None]
 
 
@@ -304,14 +313,25 @@ def sort_back_to_front(mesh: js.Mesh, camera: js.Camera, centres=None, transform
     array). Only the triangle order (the submission order) changes.
     """
     if centres is None:
-        centres = jnp.asarray(mesh.attributes["offset"])[::4]
-    centres = jnp.asarray(centres, jnp.float32)
-    model = jnp.eye(4) if transform is None else jnp.asarray(transform, jnp.float32)
-    view = camera.view_matrix() @ model
-    z = centres @ view[2, :3] + view[2, 3]
-    tri = jnp.asarray(mesh.triangles).reshape(-1, 2, 3)
+        centres = mesh.attributes["offset"][::4]
+    if _traced(centres, transform, camera.eye, camera.target, mesh.triangles):
+        centres = jnp.asarray(centres, jnp.float32)
+        model = jnp.eye(4) if transform is None else jnp.asarray(transform, jnp.float32)
+        view = camera.view_matrix() @ model
+        z = centres @ view[2, :3] + view[2, 3]
+        xp = jnp
+    else:  # the view-space z of each centre: minus its distance along the view direction
+        c = np.asarray(centres, np.float64)
+        if transform is not None:
+            m = np.asarray(transform, np.float64)
+            c = c @ m[:3, :3].T + m[:3, 3]
+        eye = np.asarray(camera.eye, np.float64)
+        f = np.asarray(camera.target, np.float64) - eye
+        z = -((c - eye) @ (f / np.linalg.norm(f)))
+        xp = np
+    tri = xp.asarray(mesh.triangles).reshape(-1, 2, 3)
     quad = tri[:, 0, 0] // 4  # the particle each triangle pair draws (4 vertices each)
-    order = jnp.argsort(z[quad], stable=True)  # most negative (farthest) first
+    order = xp.argsort(z[quad], stable=True)  # most negative (farthest) first
     return mesh.replace(triangles=tri[order].reshape(-1, 3))
 
 

@@ -167,7 +167,12 @@ def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil, n
     return jnp.where(a_front[:, None], d_f, d_o), jnp.where(a_front[:, None], d_o, d_f)
 
 
-BLOCK = 64  # neighbour pairs per candidate block
+BLOCK = 1
+"""Neighbour pairs per candidate block. One: a block of 64 pairs was a candidate when any
+of its pairs was, so chunks carried mostly pairs that blend nothing (cel shading's sphere
+at 256²: 1,118 candidate blocks of 64 pairs for 6,826 candidate pairs, nine chunks where
+one suffices); geometry gradients (value_and_grad of the thickness) 231 -> 84 ms there,
+726 -> 319 ms at 20k triangles, 512² (CPU time, this machine)."""
 
 
 def _pairs(h: int, w: int, border: bool):
@@ -347,5 +352,9 @@ def _blend(color, rast, pos, tri, nbr, capacity, behind):
         def more(delta):
             return jax.lax.scan(body, delta, jnp.arange(1, n_chunks))[0]
 
-        delta = jax.lax.cond(n_cand > cap, more, lambda d: d, delta)
+        # Rematerialised (`jax.checkpoint`): under reverse mode a `cond` keeps the
+        # residuals of both branches, so an untaken scan of chunks would otherwise
+        # write and read WALK x capacity residuals per chunk (cel shading's thickness
+        # gradient at 256²: 131 -> 84 ms).
+        delta = jax.lax.cond(n_cand > cap, jax.checkpoint(more), lambda d: d, delta)
     return (flat + delta)[: h * w].reshape(color.shape)

@@ -319,32 +319,47 @@ class FragmentContext:
             offs[i] = (o, n, persp)
             o += n
         self.offsets = offs
+        w, h = size
+        # d(NDC)/d(window pixel): X right, Y down.
+        self.ndc_per_pixel = jnp.array([2.0 / w, -2.0 / h], jnp.float32)
 
     def evaluate(self, p: jax.Array, roots: tuple[int, ...]) -> dict[int, jax.Array]:
         return _FragmentEval(self, p).run(roots)
 
-    def screen_jacobian(self, p: jax.Array, node: int) -> jax.Array:
-        """(size, 2) derivative of node `node` w.r.t. window pixels (X right, Y down)."""
-        w, h = self.size
 
-        def f(q):
-            return self.evaluate(q, (node,))[node]
-
-        jac = jax.jacfwd(f)(p)  # per NDC unit
-        # d/dX = d/dndc_x · 2/W ; d/dY = d/dndc_y · (−2/H)
-        return jac * jnp.array([2.0 / w, -2.0 / h])
+_INF = float("inf")  # tau of the screen-derivative pass: a step op's exact derivative, 0
 
 
 class _FragmentEval:
+    """One pixel's fragment graph: values (`run`) and their screen derivatives (`dscreen`).
+
+    The screen derivatives are forward-mode tangents of every value with respect to the
+    window pixel position (two directions, X and Y), computed node by node from those of
+    the node's arguments, once per node: the step surrogates' widths (fwidth of their
+    argument) and the mip levels (the texture coordinates' footprint) read them. They are
+    the derivatives of the exact graph, so a step op contributes its exact derivative
+    (zero almost everywhere), not its surrogate's, as a GPU's dFdx sees a step.
+    """
+
     def __init__(self, ctx: FragmentContext, p: jax.Array):
         self.ctx, self.p = ctx, p
         self.env = dict(ctx.uni)
         self._bary = None
+        self._dbary = None
+        self._d: dict[int, jax.Array] = {}
 
     def bary(self):
         if self._bary is None:
             self._bary = self.ctx.hooks["bary"](self.p, self.ctx.tri_clip)
         return self._bary
+
+    def dbary(self):
+        """((3, 2), (3, 2)): d(barycentrics)/d(window pixel), perspective and linear."""
+        if self._dbary is None:
+            ctx = self.ctx
+            jac = jax.jacfwd(lambda q: ctx.hooks["bary"](q, ctx.tri_clip))(self.p)
+            self._dbary = tuple(j * ctx.ndc_per_pixel for j in jac)
+        return self._dbary
 
     def run(self, roots: tuple[int, ...]) -> dict[int, jax.Array]:
         ctx = self.ctx
@@ -363,31 +378,55 @@ class _FragmentEval:
         if ins.op == "builtin":
             return ctx.hooks[ins.attrs[0]](self.p, ctx.tri_clip, self.bary())
         if ins.op == "sample_texture":
-            name, filt, mip, wrap = ins.attrs
-            uv = self.env[ins.args[0]]
-            uv_da = None
-            if mip != "none":
-                jac = ctx.screen_jacobian(self.p, ins.args[0])  # (2, 2): [u, v] x [X, Y]
-                uv_da = jnp.stack([jac[0, 0], jac[1, 0], jac[0, 1], jac[1, 1]])
-            return ctx.hooks["texture"](name, uv, uv_da, filt, mip, wrap)
+            return self._texture(ins, self.env[ins.args[0]])
         args = [self.env[a] for a in ins.args]
         tau = jnp.float32(_lower.VERTEX_TAU)
-        if ins.op in _lower.STEPS:
-            tau = self._footprint(ins)
+        if ins.op in _lower.STEPS:  # fwidth of the step argument (stop-gradient)
+            t = self._tangents(lambda *a: _lower.step_argument(ins.op, a), ins.args)
+            tau = jax.lax.stop_gradient(jnp.abs(t[..., 0]) + jnp.abs(t[..., 1]))
         return _apply(ins.op, args, ins.attrs, tau)
 
-    def _footprint(self, ins: Instr) -> jax.Array:
-        """fwidth of the step argument: its change across one pixel (stop-gradient)."""
+    def _texture(self, ins: Instr, uv: jax.Array) -> jax.Array:
+        name, filt, mip, wrap = ins.attrs
+        uv_da = None
+        if mip != "none":
+            jac = self.dscreen(ins.args[0])  # (2, 2): [u, v] x [X, Y]
+            uv_da = jnp.stack([jac[0, 0], jac[1, 0], jac[0, 1], jac[1, 1]])
+        return self.ctx.hooks["texture"](name, uv, uv_da, filt, mip, wrap)
+
+    def _tangents(self, f, nodes) -> jax.Array:
+        """(out size, 2): the screen derivative of f(*values of `nodes`), pushed forward
+        from the nodes' own screen derivatives (one jvp per direction)."""
+        vals = tuple(self.env[a] for a in nodes)
+        ds = tuple(self.dscreen(a) for a in nodes)
+        cols = [jax.jvp(f, vals, tuple(d[..., k] for d in ds))[1] for k in range(2)]
+        return jnp.stack(cols, axis=-1)
+
+    def dscreen(self, node: int) -> jax.Array:
+        """(size, 2) derivative of node `node` w.r.t. window pixels (X right, Y down)."""
+        if node in self._d:
+            return self._d[node]
         ctx = self.ctx
-
-        def arg(q):
-            env = ctx.evaluate(q, ins.args)
-            vals = [env[a] for a in ins.args]
-            return _lower.step_argument(ins.op, vals)
-
-        w, h = ctx.size
-        jac = jax.jacfwd(arg)(jax.lax.stop_gradient(self.p)) * jnp.array([2.0 / w, -2.0 / h])
-        return jax.lax.stop_gradient(jnp.abs(jac[:, 0]) + jnp.abs(jac[:, 1]))
+        ins = ctx.prog.instrs[node]
+        if node in ctx.uni or ins.stage != "fragment":  # constant over the triangle
+            d = jnp.zeros((ins.size, 2), jnp.float32)
+        elif ins.op == "interpolate":
+            o, n, persp = ctx.offsets[ins.args[0]]
+            db = self.dbary()[0 if persp else 1]  # (3, 2)
+            tv = ctx.tri_vary[:, o : o + n]  # (3, n)
+            d = sum(tv[i][:, None] * db[i][None, :] for i in range(3))
+        elif ins.op == "builtin":
+            hook = ctx.hooks[ins.attrs[0]]
+            bary = ctx.hooks["bary"]
+            tc = ctx.tri_clip
+            d = jax.jacfwd(lambda q: hook(q, tc, bary(q, tc)))(self.p) * ctx.ndc_per_pixel
+        elif ins.op == "sample_texture":
+            d = self._tangents(lambda uv: self._texture(ins, uv), ins.args)
+        else:
+            d = self._tangents(lambda *a: _apply(ins.op, list(a), ins.attrs, _INF), ins.args)
+        d = jnp.reshape(d, (ins.size, 2))
+        self._d[node] = d
+        return d
 
 
 def _cmin(v: jax.Array) -> jax.Array:
@@ -404,22 +443,17 @@ def eval_fragment(ctx: FragmentContext, p: jax.Array):
     derivative).
     """
     prog = ctx.prog
-    env = ctx.evaluate(p, (prog.color, *prog.kills))
+    ev = _FragmentEval(ctx, p)
+    env = ev.run((prog.color, *prog.kills))
     col = env[prog.color]
     if col.shape[0] == 3:
         col = jnp.concatenate([col, jnp.ones((1,), col.dtype)])
     col = _as4(col)
     alive = jnp.float32(1.0)
     for k in prog.kills:
-        x = env[k]
-        w, h = ctx.size
-
-        def kill_arg(q, k=k):
-            return _cmin(ctx.evaluate(q, (k,))[k])
-
-        jac = jax.jacfwd(kill_arg)(jax.lax.stop_gradient(p)) * jnp.array([2.0 / w, -2.0 / h])
-        tau = jax.lax.stop_gradient(jnp.abs(jac[0]) + jnp.abs(jac[1]))
-        alive = alive * _lower.step_ge(_cmin(x), tau)
+        t = ev._tangents(_cmin, (k,))  # (1, 2) or (2,): fwidth of the kill argument
+        tau = jax.lax.stop_gradient(jnp.sum(jnp.abs(t)))
+        alive = alive * _lower.step_ge(_cmin(env[k]), tau)
     return col, alive
 
 

@@ -34,6 +34,7 @@ dropped, however many land in one tile.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Literal
 
@@ -389,36 +390,65 @@ def raster_keys(pos, tri, size, culling, primary, order, depth, depth_test, afte
     tri = jnp.asarray(tri)
     _check_pos_tri(pos, tri)
     tri = tri.astype(jnp.int32)
-    n_tri = tri.shape[0]
     n_pix = w_img * h_img
-    if n_tri == 0 or pos.shape[0] == 0:
+    if tri.shape[0] == 0 or pos.shape[0] == 0:
         with jax.enable_x64(True):
             keys = jnp.full((n_pix,), jnp.uint64(_EMPTY), jnp.uint64)
         return jnp.full((h_img, w_img), -1, jnp.int32), None, keys
-    ftab, itab, starts, ends = _bin(pos, tri, size, culling, depth_test, tile)
+    statics = (size, culling, primary, order, depth_test, tile, chunk)
+    args = [pos, tri]
+    if depth is not None:
+        args.append(jax.lax.stop_gradient(depth))
+    if after is not None:
+        args.append(after)
+    keys = _raster_loop(statics, depth is not None, after is not None)(*args)
     with jax.enable_x64(True):
-        empty = jnp.uint64(_EMPTY)
-        pad = lambda a, fill: jnp.concatenate([a.reshape(-1), jnp.full((1,), fill, a.dtype)])
-        mode = _Mode(
-            primary, order, depth_test,
-            None if depth is None else pad(depth, 1.0),
-            None if after is None else pad(after, empty),
-        )  # fmt: skip
-
-        def body(state):
-            base, keys = state
-            keys = _raster_chunk(keys, base, ftab, itab, starts, ends, size, tile, chunk, mode)
-            return base + chunk, keys
-
-        keys = jnp.full((n_pix + 1,), empty, jnp.uint64)
-        _, keys = jax.lax.while_loop(lambda st: st[0] < ends[-1], body, (jnp.int32(0), keys))
-        keys = keys[:-1]
-        idx, dep = _decode(keys, mode)
-        covered = keys != empty
+        idx, dep = _decode(keys, _Mode(primary, order, depth_test))
+        covered = keys != jnp.uint64(_EMPTY)
     tri_id = jnp.where(covered, idx, -1).reshape(h_img, w_img)
     if dep is not None:
         dep = jnp.where(covered, dep, 1.0).reshape(h_img, w_img)
     return tri_id, dep, keys
+
+
+@functools.lru_cache(maxsize=256)
+def _raster_loop(statics, has_depth: bool, has_after: bool):
+    """The loop of `raster_keys` for one set of static options: (pos, tri[, depth][,
+    after]) -> keys (H*W,) uint64.
+
+    Under `jax.vmap` (a batch of cameras, meshes or times) it runs once per batch member
+    in a `lax.map` (`sequential_vmap`) instead of one batched `while_loop`: a batched
+    loop runs every member until the longest is done, and its data-dependent steps turn
+    into selects, which made a vmap over 8 cameras slower than 8 calls.
+    """
+    size, culling, primary, order, depth_test, tile, chunk = statics
+
+    def loop(pos, tri, *rest):
+        rest = list(rest)
+        depth = rest.pop(0) if has_depth else None
+        after = rest.pop(0) if has_after else None
+        ftab, itab, starts, ends = _bin(pos, tri, size, culling, depth_test, tile)
+        with jax.enable_x64(True):
+            empty = jnp.uint64(_EMPTY)
+            pad = lambda a, fill: jnp.concatenate([a.reshape(-1), jnp.full((1,), fill, a.dtype)])
+            mode = _Mode(
+                primary, order, depth_test,
+                None if depth is None else pad(depth, 1.0),
+                None if after is None else pad(after, empty),
+            )  # fmt: skip
+
+            def body(state):
+                base, keys = state
+                keys = _raster_chunk(keys, base, ftab, itab, starts, ends, size, tile, chunk,
+                                     mode)  # fmt: skip
+                return base + chunk, keys
+
+            keys = jnp.full((size[0] * size[1] + 1,), empty, jnp.uint64)
+            cond = lambda st: st[0] < ends[-1]
+            _, keys = jax.lax.while_loop(cond, body, (jnp.int32(0), keys))
+            return keys[:-1]
+
+    return jax.custom_batching.sequential_vmap(loop)
 
 
 def _bin(pos, tri, size, culling, depth_test, tile):

@@ -349,7 +349,16 @@ class _Draw:
         w_img, h_img = self.size
         covered = (tri_id >= 0).reshape(-1)
         t = jnp.where(covered, tri_id.reshape(-1), 0)
-        rgba, alive = self.shade_at(t, pixel_ndc(self.size).reshape(-1, 2))
+        p = pixel_ndc(self.size).reshape(-1, 2)
+        n, c = t.shape[0], SHADE_CHUNK
+        if n > c:  # in chunks of pixels: see SHADE_CHUNK
+            m = -(-n // c)
+            tp = jnp.concatenate([t, jnp.zeros((m * c - n,), t.dtype)]).reshape(m, c)
+            pp = jnp.concatenate([p, jnp.zeros((m * c - n, 2), p.dtype)]).reshape(m, c, 2)
+            rgba, alive = jax.lax.map(lambda a: self.shade_at(a[0], a[1]), (tp, pp))
+            rgba, alive = rgba.reshape(-1, 4)[:n], alive.reshape(-1)[:n]
+        else:
+            rgba, alive = self.shade_at(t, p)
         rgba = jnp.where(covered[:, None], rgba, 0.0).reshape(h_img, w_img, 4)
         alive = jnp.where(covered, alive, 0.0).reshape(h_img, w_img)
         return rgba, alive
@@ -405,6 +414,12 @@ def draw_into(d: _Draw, color: jax.Array, depth: jax.Array):
     return _peel_in_order(d, color, depth)
 
 
+SHADE_CHUNK = 16384
+"""Pixels shaded per step of the fragment stage's `lax.map` (a whole image at once above
+it). Under `jax.vmap` over cameras or parameters every intermediate of the fragment
+stage grows by the batch: one (B, H*W) pass over a 512² image streamed about 100 MB per
+gathered table through the cache and made a batch of 8 views 1.35x slower than 8 calls;
+chunks keep each step's working set near one unbatched frame's."""
 _CHUNK = 4096  # (triangle, tile) pairs composited per step by `_composite_tiles`
 
 
@@ -483,21 +498,26 @@ def _composite_tiles(d: _Draw, color, depth):
 def _shade_covered(d: _Draw, t, ndc, covered):
     """`d.shade_at(t, ndc)` (N fragments) where `covered` (N,) bool; zeros elsewhere.
 
-    When at most half the fragments are covered (a triangle's bounding box is at least
-    twice its area), only those are shaded: compacted into a half-size batch.
+    The covered fragments are moved to the front and shaded in two halves, the second
+    only when more than half are covered (a triangle's bounding box is usually at least
+    twice its area): one copy of the fragment stage in the program (a `lax.map` of a
+    `lax.cond`), where a choice between a compacted and a full batch compiled it twice.
     """
     n = t.shape[0]
-    half = n // 2
+    half = -(-n // 2)
+    idx = jnp.nonzero(covered, size=2 * half, fill_value=n - 1)[0]  # covered first
+    count = jnp.sum(covered)
 
-    def compact():
-        idx = jnp.nonzero(covered, size=half, fill_value=n - 1)[0]  # (half,) covered first
-        rgba, alive = d.shade_at(t[idx], ndc[idx])
-        keep = covered[idx]  # the fill slots repeat the last fragment: drop them
-        rgba = jnp.zeros((n, 4)).at[jnp.where(keep, idx, n)].set(rgba, mode="drop")
-        return rgba, jnp.zeros((n,)).at[jnp.where(keep, idx, n)].set(alive, mode="drop")
+    def one(k):
+        i = jax.lax.dynamic_slice(idx, (k * half,), (half,))
+        empty = lambda: (jnp.zeros((half, 4)), jnp.zeros((half,)))
+        return jax.lax.cond(k * half < count, lambda: d.shade_at(t[i], ndc[i]), empty)
 
-    full = lambda: d.shade_at(t, ndc)
-    return jax.lax.cond(jnp.sum(covered) <= half, compact, full)
+    rgba, alive = jax.lax.map(one, jnp.arange(2))
+    keep = jnp.arange(2 * half) < count  # the fill slots repeat the last fragment: drop them
+    dest = jnp.where(keep, idx, n)
+    rgba = jnp.zeros((n, 4)).at[dest].set(rgba.reshape(-1, 4), mode="drop")
+    return rgba, jnp.zeros((n,)).at[dest].set(alive.reshape(-1), mode="drop")
 
 
 _TOO_MANY_FRAGMENTS = (

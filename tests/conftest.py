@@ -13,3 +13,51 @@ os.environ.setdefault("JAXSHADE_NO_CACHE", "1")  # tests stay hermetic: no on-di
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     flags = os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
     os.environ["XLA_FLAGS"] = flags.strip()
+
+# One XLA compilation cache per test run, shared by its processes: the xdist workers and
+# the subprocesses tests start inherit it through the environment (JAX reads these
+# variables when it is imported). Under `--dist loadfile` two files that draw the same
+# program (an effect at 24 x 24 in test_cli's demo, test_effects_seed2 and test_glsl) may
+# land on different workers; the second then loads the executable instead of compiling
+# it again. It starts empty and is removed when the run ends (by the process that made it:
+# the controller, or the only process without xdist), so runs stay hermetic.
+if "JAXSHADE_TEST_XLA_CACHE" not in os.environ:
+    import atexit
+    import shutil
+    import tempfile
+
+    _cache = tempfile.mkdtemp(prefix="jaxshade-tests-xla-")
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
+    os.environ["JAXSHADE_TEST_XLA_CACHE"] = _cache
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"  # eager ops too
+    os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
+if "jax" in sys.modules and os.environ.get("JAX_COMPILATION_CACHE_DIR"):  # imported first
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+# The longest files first (measured; others keep their order after them): `--dist
+# loadfile` hands a worker one file at a time, so a long file started last would keep one
+# worker busy while the other has finished. Order within a file is unchanged.
+LONGEST_FIRST = (
+    "test_gradients.py",
+    "test_examples.py",
+    "test_glsl.py",
+    "test_effects_seed2.py",
+    "test_shard.py",
+    "test_cli.py",
+    "test_render.py",
+    "test_fit.py",
+    "test_effects.py",
+    "test_gl_default.py",
+    "test_composite.py",
+)
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONGEST_FIRST)))

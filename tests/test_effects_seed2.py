@@ -219,12 +219,14 @@ def test_explosion_asset_is_512_square_and_regenerates_deterministically():
 
 def test_animate_particles_equals_frame_by_frame_renders():
     """`js.animate` of a blended particle effect (frames through `lax.map`, see
-    `sequential_frames`) gives the frames `render_scene` gives one at a time."""
-    fx = effects.get("explosion", count=6)
+    `sequential_frames`) gives the frames `render_scene` gives one at a time. The default
+    explosion at SIZE: its frames reuse the draw test_effect_renders_without_nan compiled
+    (time is an input), so only the animation's `lax.map` compiles here."""
+    fx = effects.get("explosion")
     mesh = fx.prepare_mesh(fx.default_mesh())
     assert fx.sequential_frames
-    frames = js.animate(fx, mesh, size=(24, 24), frames=3, fps=5.0, batch=3, progress=False)
+    frames = js.animate(fx, mesh, size=SIZE, frames=3, fps=5.0, batch=3, progress=False)
     for i, t in enumerate((0.0, 0.2, 0.4)):
-        want = np.asarray(fx.render_scene((24, 24), mesh=mesh, time=t))
+        want = np.asarray(fx.render_scene(SIZE, mesh=mesh, time=t))
         np.testing.assert_allclose(frames[i], want, atol=1e-5)
     assert np.abs(frames[0] - frames[2]).max() > 1e-2  # the explosion moves

@@ -1,6 +1,10 @@
 """GLSL export (`js.to_glsl`): every single-pass effect on a real pipeline (OpenGL on Mesa's
-llvmpipe through moderngl, the tests' shared context) against `js.render(...,
-antialias=False)` (blended effects: their one `render_passes` pass, also aliased).
+llvmpipe through moderngl, the tests' shared context) against `js.render` with its
+defaults (whose forward value is the aliased image a GPU draws; blended effects: their
+one `render_passes` pass, also aliased). Each effect is drawn as `jaxshade demo` draws it
+(prepared default mesh, default camera, 24 x 24, `time` an input): one compiled draw
+serves this file, test_cli's demo and test_effects_seed2 (in one worker, or through the
+run's compilation cache, see tests/conftest.py).
 
 Both dialects run on llvmpipe: "330" as GLSL 3.30 core, "webgl2" as GLSL ES 3.00 (a GL 4.5
 core context compiles ES 3.00 shaders), which checks the ES emulation of window-linear
@@ -123,7 +127,7 @@ def scene(name: str, time: float = 0.0, **options):
             mesh = draw.mesh
         ours = shader.render_scene(SIZE, time=time)
         return shader, mesh, cam, kw, np.asarray(ours)
-    ours = js.render(shader, mesh, cam, SIZE, antialias=False, **kw)
+    ours = js.render(shader, mesh, cam, SIZE, **kw)  # the defaults: a GPU's aliased image
     return shader, mesh, cam, kw, np.asarray(ours)
 
 

@@ -68,9 +68,10 @@ def central_differences(f, x0, h: float) -> np.ndarray:
 def both_modes(f, x0) -> tuple[np.ndarray, np.ndarray]:
     """(forward-mode, reverse-mode) derivatives of the scalar f at x0, flattened."""
     x0 = jnp.asarray(x0, jnp.float32)
-    fwd = np.asarray(jax.jit(jax.jacfwd(f))(x0)).reshape(-1)
-    rev = np.asarray(jax.jit(jax.grad(f))(x0)).reshape(-1)
-    return fwd, rev
+    # One program holds both (one compile; XLA shares their common forward pass), and
+    # each mode is still computed on its own: jvp for one, vjp for the other.
+    fwd, rev = jax.jit(lambda x: (jax.jacfwd(f)(x), jax.grad(f)(x)))(x0)
+    return np.asarray(fwd).reshape(-1), np.asarray(rev).reshape(-1)
 
 
 def relative_error(got: np.ndarray, want: np.ndarray) -> float:
@@ -115,8 +116,10 @@ def test_shading_parameters_match_finite_differences():
     def pixels(p):
         return js.render(shader, SPHERE, CAM, (16, 16), p)[..., :3].reshape(-1)
 
-    jac = jax.jit(jax.jacfwd(pixels))(p0)
-    grad = jax.jit(jax.grad(lambda p: jnp.sum(wts * pixels(p))))(p0)
+    # Both modes in one program (one compile), each computed on its own.
+    jac, grad = jax.jit(
+        lambda p: (jax.jacfwd(pixels)(p), jax.grad(lambda q: jnp.sum(wts * pixels(q)))(p))
+    )(p0)
     fj = jax.jit(lambda p: js.render(shader, SPHERE, CAM, (16, 16), p, antialias="blend")
                  [..., :3].reshape(-1))  # fmt: skip
     h = 1e-2
