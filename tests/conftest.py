@@ -45,6 +45,9 @@ if "jax" in sys.modules and os.environ.get("JAX_COMPILATION_CACHE_DIR"):  # impo
 # worker busy while the other has finished. Order within a file is unchanged.
 LONGEST_FIRST = (
     "test_gradients.py",
+    "test_lab_waves_browser.py",
+    "test_fit_starts.py",
+    "test_lab_browser.py",
     "test_examples.py",
     "test_glsl.py",
     "test_effects_seed2.py",
@@ -55,6 +58,9 @@ LONGEST_FIRST = (
     "test_effects.py",
     "test_gl_default.py",
     "test_composite.py",
+    "test_lab.py",
+    "test_fit_callback.py",
+    "test_fit_success.py",
 )
 
 
