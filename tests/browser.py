@@ -119,3 +119,42 @@ def lab_page(url: str):
             yield pg
         finally:
             b.close()
+
+
+def data_url_image(url: str, mode: str = "RGB"):
+    """(H, W, 3) float32 in [0, 1] of a PNG `data:` URL (an <img> src, a canvas's
+    `toDataURL`, the lab's JSON); (H, W, 4) with `mode` "RGBA"."""
+    import base64
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    raw = base64.b64decode(url.split(",", 1)[1])
+    return np.asarray(Image.open(io.BytesIO(raw)).convert(mode), np.float32) / 255.0
+
+
+def lab_fit(page, target, name: str, steps: int, path) -> dict:
+    """Fit the lab's parameter `name` to `target` ((H, W, 4) float array, written to the
+    PNG `path` and chosen in the page's file input, as choosing or dropping a file does)
+    in `steps` steps, through the page; returns the finished `window.lab.fit` after
+    checking that it ended "done" with a loss and a pyramid level streamed per step, the
+    last level the lab's size."""
+    import numpy as np
+    from PIL import Image
+
+    Image.fromarray((np.clip(target, 0, 1) * 255 + 0.5).astype(np.uint8)).save(path)
+    page.set_input_files("#target", str(path))
+    page.check(f"[data-fit={name}]")
+    page.fill("#steps", str(steps))
+    page.click("#fitgo")
+    page.wait_for_function("window.lab.fit && window.lab.fit.state !== 'running'",
+                           timeout=120_000)  # fmt: skip
+    fit = page.evaluate("window.lab.fit")
+    assert fit["state"] == "done", fit
+    # one fit call: its callback streamed a loss and a pyramid level for every step
+    assert len(fit["losses"]) >= fit["steps"] > 0
+    w, h = target.shape[1], target.shape[0]
+    assert len(fit["levels"]) == len(fit["losses"]) and fit["levels"][-1] == [w, h]
+    assert page.inner_text("#fitloss").endswith(f" at {w}x{h}")
+    return fit

@@ -7,7 +7,6 @@ messages (`_ops.result_size`), NumPy over the raw node values, `jaxshade.load_sh
 
 from __future__ import annotations
 
-import base64
 import copy
 import io
 import json
@@ -17,6 +16,7 @@ import time
 
 import numpy as np
 import pytest
+from browser import data_url_image
 
 import jaxshade as js
 from jaxshade import _ops, _shaderfile, effects
@@ -47,10 +47,7 @@ def client(lab):
 
 
 def _png(url: str) -> np.ndarray:
-    from PIL import Image
-
-    raw = base64.b64decode(url.split(",", 1)[1])
-    return np.asarray(Image.open(io.BytesIO(raw)).convert("RGBA"), np.float32) / 255.0
+    return data_url_image(url, "RGBA")
 
 
 def _render(client, params=None) -> dict:

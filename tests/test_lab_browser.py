@@ -14,13 +14,11 @@ Without chromium or playwright the tests skip, unless JAXSHADE_REQUIRE_BROWSER=1
 
 from __future__ import annotations
 
-import base64
-import io
 import re
 
 import numpy as np
 import pytest
-from browser import lab_idle, lab_page, lab_server, require
+from browser import data_url_image, lab_fit, lab_idle, lab_page, lab_server, require
 
 import jaxshade as js
 
@@ -52,22 +50,15 @@ _idle = lab_idle
 
 
 def _img(page, sel="#render") -> np.ndarray:
-    from PIL import Image
-
-    url = page.eval_on_selector(sel, "e => e.src")
-    raw = base64.b64decode(url.split(",", 1)[1])
-    return np.asarray(Image.open(io.BytesIO(raw)).convert("RGB"), np.float32) / 255.0
+    return data_url_image(page.eval_on_selector(sel, "e => e.src"))
 
 
 def _gl(page) -> np.ndarray:
-    from PIL import Image
-
     page.wait_for_function("(() => { const w = document.getElementById('gl').contentWindow;"
                            " return w.jaxshade && w.jaxshade.ready; })()")  # fmt: skip
     url = page.evaluate("document.getElementById('gl').contentDocument.getElementById('c')"
                         ".toDataURL('image/png')")  # fmt: skip
-    raw = base64.b64decode(url.split(",", 1)[1])
-    return np.asarray(Image.open(io.BytesIO(raw)).convert("RGB"), np.float32) / 255.0
+    return data_url_image(url)
 
 
 def test_1_loads_cel_shading(page):
@@ -247,25 +238,11 @@ def test_6_save_and_reload_gives_the_same_image(page, folder):
 
 
 def test_7_fit_one_parameter_moves_its_slider(page, folder, tmp_path):
-    from PIL import Image
-
     start = page.evaluate("window.lab.values.ambient[0]")
     want = 0.55
     shader = js.load_shader(str(folder / "mine.jss.json"))
     target = np.asarray(shader.render_scene(SIZE, params={"ambient": want}))
-    path = tmp_path / "target.png"
-    Image.fromarray((np.clip(target, 0, 1) * 255 + 0.5).astype(np.uint8)).save(path)
-    page.set_input_files("#target", str(path))
-    page.check("[data-fit=ambient]")
-    page.fill("#steps", "8")
-    page.click("#fitgo")
-    page.wait_for_function("window.lab.fit && window.lab.fit.state !== 'running'", timeout=120_000)
-    fit = page.evaluate("window.lab.fit")
-    assert fit["state"] == "done", fit
-    # one fit call, its callback streamed a loss and a pyramid level for every step
-    assert len(fit["losses"]) >= fit["steps"] > 0
-    assert len(fit["levels"]) == len(fit["losses"]) and fit["levels"][-1] == list(SIZE)
-    assert page.inner_text("#fitloss").endswith(f" at {SIZE[0]}x{SIZE[1]}")
+    lab_fit(page, target, "ambient", 8, tmp_path / "target.png")
     got = page.evaluate("window.lab.values.ambient[0]")
     assert abs(got - want) < abs(start - want) / 4, (start, got)
     slider = float(page.input_value("[data-param=ambient]"))

@@ -16,12 +16,9 @@ Without chromium or playwright the tests skip, unless JAXSHADE_REQUIRE_BROWSER=1
 
 from __future__ import annotations
 
-import base64
-import io
-
 import numpy as np
 import pytest
-from browser import lab_idle, lab_page, lab_server, require
+from browser import data_url_image, lab_fit, lab_idle, lab_page, lab_server, require
 
 import jaxshade as js
 
@@ -47,11 +44,7 @@ def page(folder):
 _idle = lab_idle
 
 
-def _decode(url: str) -> np.ndarray:
-    from PIL import Image
-
-    raw = base64.b64decode(url.split(",", 1)[1])
-    return np.asarray(Image.open(io.BytesIO(raw)).convert("RGB"), np.float32) / 255.0
+_decode = data_url_image
 
 
 def _img(page, sel="#render") -> np.ndarray:
@@ -173,8 +166,6 @@ def test_3_wire_a_new_node_into_the_colour(page):
 
 
 def test_4_fit_the_amplitude_to_a_picture(page, folder, tmp_path):
-    from PIL import Image
-
     # the lab's graph as the page saves it: an ordinary shader file
     page.fill("#path", "waves.jss.json")
     page.click("#save")
@@ -185,20 +176,7 @@ def test_4_fit_the_amplitude_to_a_picture(page, folder, tmp_path):
     start = page.evaluate("window.lab.values.amplitude")
     hidden = [HIDDEN, *start[1:]]
     target = np.asarray(shader.render_scene(SIZE, params={"amplitude": hidden}))
-    path = tmp_path / "target.png"
-    Image.fromarray((np.clip(target, 0, 1) * 255 + 0.5).astype(np.uint8)).save(path)
-    page.set_input_files("#target", str(path))  # what choosing or dropping a file does
-    page.check("[data-fit=amplitude]")
-    page.fill("#steps", "12")
-    page.click("#fitgo")
-    page.wait_for_function("window.lab.fit && window.lab.fit.state !== 'running'",
-                           timeout=120_000)  # fmt: skip
-    fit = page.evaluate("window.lab.fit")
-    assert fit["state"] == "done", fit
-    # one fit call, its callback streamed a loss and a pyramid level for every step
-    assert len(fit["losses"]) >= fit["steps"] > 0
-    assert len(fit["levels"]) == len(fit["losses"]) and fit["levels"][-1] == list(SIZE)
-    assert page.inner_text("#fitloss").endswith(f" at {SIZE[0]}x{SIZE[1]}")
+    lab_fit(page, target, "amplitude", 12, tmp_path / "target.png")
     got = page.evaluate("window.lab.values.amplitude[0]")
     assert abs(got - HIDDEN) < 0.004, (start[0], got)  # from ~0.09 to the hidden 0.02
     slider = float(page.input_value("[data-param=amplitude][data-comp='0']"))

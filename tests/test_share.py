@@ -14,12 +14,9 @@ it: a missing browser fails CI).
 
 from __future__ import annotations
 
-import base64
-import io
-
 import numpy as np
 import pytest
-from browser import launch, require
+from browser import data_url_image, launch, require
 
 import jaxshade as js
 from jaxshade import effects
@@ -46,11 +43,8 @@ def browser():
 
 
 def _canvas(page) -> np.ndarray:
-    from PIL import Image
-
-    url = page.evaluate("document.getElementById('c').toDataURL('image/png')")
-    png = base64.b64decode(url.split(",", 1)[1])
-    return np.asarray(Image.open(io.BytesIO(png)).convert("RGBA"), np.float32) / 255.0
+    return data_url_image(page.evaluate("document.getElementById('c').toDataURL('image/png')"),
+                          "RGBA")  # fmt: skip
 
 
 def _open(browser, path, t):
