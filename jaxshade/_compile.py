@@ -323,9 +323,6 @@ class FragmentContext:
         # d(NDC)/d(window pixel): X right, Y down.
         self.ndc_per_pixel = jnp.array([2.0 / w, -2.0 / h], jnp.float32)
 
-    def evaluate(self, p: jax.Array, roots: tuple[int, ...]) -> dict[int, jax.Array]:
-        return _FragmentEval(self, p).run(roots)
-
 
 _INF = float("inf")  # tau of the screen-derivative pass: a step op's exact derivative, 0
 
