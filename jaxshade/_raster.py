@@ -23,8 +23,9 @@ Conventions (also in docs/conventions.md):
 * Depth test LESS with depth write; with equal depth the earlier triangle wins.
 * Triangles with a NaN or infinite coordinate, and degenerate ones, are skipped.
 
-Binning: each (clipped) triangle is split into the `tile` x `tile` pixel tiles its bounding
-box touches; the (triangle, tile) pairs are enumerated with a prefix sum and processed in
+Binning: each (clipped) triangle's bounding box is covered by `tile` x `tile` pixel tiles
+starting at its top-left pixel (the blended compositor uses the image's grid of tiles
+instead); the (triangle, tile) pairs are enumerated with a prefix sum and processed in
 fixed-size chunks by a `lax.while_loop` whose trip count is the number of pairs divided by
 the chunk size. Each chunk tests `tile**2` pixels per pair and scatter-mins a 64-bit
 (depth, triangle id) key into the depth buffer. The cost therefore grows with the pixels
@@ -131,12 +132,14 @@ def _clip_near(v: jax.Array, idx: jax.Array):
     return jnp.moveaxis(pieces, 1, 0), jnp.stack([count >= 3, count == 4])
 
 
-def _setup(pieces, ok, tri_index, size, tile):
+def _setup(pieces, ok, tri_index, size, tile, grid):
     """Per-piece edge functions, depth plane and tile bounding box, in window space.
 
     pieces: (P, 3, 4) clip positions of the pieces; ok: (P,) bool; tri_index: (P,) int32.
-    Returns a float table (P, 22), an int table (P, 4) = (tx0, ty0, ntx, tri index) and the
-    number of tiles of each piece (P,) int32 (0 for pieces that draw nothing).
+    Returns a float table (P, 22), an int table (P, 4) = (x0, y0, ntx, tri index) and the
+    number of tiles of each piece (P,) int32 (0 for pieces that draw nothing): the piece's
+    tiles are `tile` x `tile` pixels, ntx per row, the first at pixel (x0, y0); with `grid`
+    they are tiles of the image's grid of tiles (x0 and y0 multiples of `tile`).
     Written on (P,) vectors, one per vertex and component (structure of arrays: a (P, 3)
     array with a small minor axis does not vectorise on the CPU; 3x faster at 40k pieces).
     """
@@ -183,11 +186,14 @@ def _setup(pieces, ok, tri_index, size, tile):
     hi_y = jnp.minimum(jnp.floor(jnp.maximum(jnp.maximum(qy[0], qy[1]), qy[2]) - 0.5),
                        h_img - 1.0)  # fmt: skip
     ok = ok & (hi_x >= lo_x) & (hi_y >= lo_y)
-    tx0, ty0, tx1, ty1 = (jnp.where(ok, c, 0.0).astype(jnp.int32) // tile
-                          for c in (lo_x, lo_y, hi_x, hi_y))  # fmt: skip
-    ntx, nty = tx1 - tx0 + 1, ty1 - ty0 + 1
+    x0, y0, x1, y1 = (jnp.where(ok, c, 0.0).astype(jnp.int32) for c in (lo_x, lo_y, hi_x, hi_y))
+    if grid:  # tiles of the image's grid (compositing groups fragments by tile)
+        x0, y0 = x0 // tile * tile, y0 // tile * tile
+    # Otherwise tiles start at the box's corner: a small triangle straddling grid lines
+    # needs fewer tiles (a 5 x 5 box: 4 tiles, not up to 9; 23% fewer tests at 20k).
+    ntx, nty = (x1 - x0) // tile + 1, (y1 - y0) // tile + 1
     ntiles = jnp.where(ok, ntx * nty, 0).astype(jnp.int32)
-    itab = jnp.stack([tx0, ty0, ntx, tri_index], axis=1)
+    itab = jnp.stack([x0, y0, ntx, tri_index], axis=1)
     return ftab, itab, ntiles
 
 
@@ -207,11 +213,11 @@ def _chunk_coverage(base, ftab, itab, starts, ends, size, tile, chunk, mode):
     f = ftab[piece]  # (C, 22)
     it = itab[piece]  # (C, 4)
     local = j - starts[piece]
-    tx = it[:, 0] + local % it[:, 2]
-    ty = it[:, 1] + local // it[:, 2]
+    x0 = it[:, 0] + local % it[:, 2] * tile  # the tile's top-left pixel, window space
+    y0 = it[:, 1] + local // it[:, 2] * tile
     off = jnp.arange(tile, dtype=jnp.int32)
-    pxi = (tx[:, None, None] * tile + off[None, None, :]).reshape(chunk, 1, tile)
-    pyi = (ty[:, None, None] * tile + off[None, :, None]).reshape(chunk, tile, 1)
+    pxi = (x0[:, None, None] + off[None, None, :]).reshape(chunk, 1, tile)
+    pyi = (y0[:, None, None] + off[None, :, None]).reshape(chunk, tile, 1)
     pxi = jnp.broadcast_to(pxi, (chunk, tile, tile)).reshape(chunk, tile * tile)
     pyi = jnp.broadcast_to(pyi, (chunk, tile, tile)).reshape(chunk, tile * tile)
     px = pxi.astype(jnp.float32) + 0.5  # pixel centres, window space
@@ -230,7 +236,7 @@ def _chunk_coverage(base, ftab, itab, starts, ends, size, tile, chunk, mode):
     pix = jnp.where(inside, pyi * w_img + pxi, w_img * h_img)
     if mode.depth is not None:  # depth test against the target's existing depth buffer
         inside = inside & _DEPTH_TESTS[mode.test](depth, mode.depth[pix])
-    tile_id = jnp.where(live, ty * (-(-w_img // tile)) + tx, -1)
+    tile_id = jnp.where(live, y0 // tile * (-(-w_img // tile)) + x0 // tile, -1)
     return inside, jnp.where(inside, pix, w_img * h_img), depth, it[:, 3:4], tile_id
 
 
@@ -451,12 +457,14 @@ def _raster_loop(statics, has_depth: bool, has_after: bool):
     return jax.custom_batching.sequential_vmap(loop)
 
 
-def _bin(pos, tri, size, culling, depth_test, tile):
+def _bin(pos, tri, size, culling, depth_test, tile, grid=False):
     """Cull, clip and set up triangles; enumerate their (piece, tile) pairs.
 
-    pos: (V, 4) clip positions; tri: (T, 3) int32 (T >= 1). Pieces are interleaved
-    (triangle t gives pieces 2t and 2t + 1), so pair order is primitive submission order.
-    Returns the piece tables of `_setup` and each piece's [start, end) pair range.
+    pos: (V, 4) clip positions; tri: (T, 3) int32 (T >= 1). Triangle t gives pieces t
+    and T + t (its second piece exists only where the near plane cuts it). With `grid`
+    (the compositor, which needs primitive submission order) pieces are interleaved
+    instead: 2t and 2t + 1. Returns the piece tables of `_setup` and each piece's
+    [start, end) pair range.
     """
     n_tri = tri.shape[0]
     v = pos[jnp.clip(tri, 0, pos.shape[0] - 1)]  # (T, 3, 4)
@@ -469,12 +477,28 @@ def _bin(pos, tri, size, culling, depth_test, tile):
         valid = valid & (det < 0)
     if depth_test == "never":
         valid = valid & False
-    pieces, ok = _clip_near(v, tri)  # (2, T, 3, 4), (2, T)
-    ok = ok & valid[None]
-    tri_index = jnp.broadcast_to(jnp.arange(n_tri, dtype=jnp.int32), (2, n_tri))
-    ftab, itab, ntiles = _setup(
-        jnp.swapaxes(pieces, 0, 1).reshape(2 * n_tri, 3, 4),
-        ok.T.reshape(-1), tri_index.T.reshape(-1), size, tile,
+    # Clipping and the second pieces only when a drawn triangle reaches behind the near
+    # plane (clip space z < -w): most frames have none, and skip both (2x faster set-up).
+    cut = jnp.any(valid & jnp.any(v[..., 2] + v[..., 3] < 0, axis=1))
+    tri_index = jnp.arange(n_tri, dtype=jnp.int32)
+    no_second = jnp.zeros((n_tri, 3, 4), v.dtype), jnp.zeros((n_tri,), bool)
+
+    def clipped():
+        pieces, ok = _clip_near(v, tri)  # (2, T, 3, 4), (2, T)
+        return (pieces[0], ok[0]), (pieces[1], ok[1])
+
+    unclipped = lambda: ((v, jnp.ones((n_tri,), bool)), no_second)  # piece 1 is v itself
+    first, second = jax.lax.cond(cut, clipped, unclipped)
+    first_tabs = _setup(first[0], first[1] & valid, tri_index, size, tile, grid)
+    second_tabs = jax.lax.cond(
+        cut,
+        lambda: _setup(second[0], second[1] & valid, tri_index, size, tile, grid),
+        lambda: jax.tree.map(jnp.zeros_like, first_tabs),
+    )  # fmt: skip
+    axis = 1 if grid else 0  # interleaved: (T, 2, ...) -> (2T, ...)
+    ftab, itab, ntiles = (
+        jnp.stack([a, b], axis=axis).reshape((2 * n_tri,) + a.shape[1:])
+        for a, b in zip(first_tabs, second_tabs, strict=True)
     )  # fmt: skip
     ends = jnp.cumsum(ntiles)
     return ftab, itab, ends - ntiles, ends

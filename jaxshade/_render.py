@@ -345,7 +345,9 @@ class _Draw:
         return tri_id, dep, keys
 
     def shade(self, tri_id):
-        """(rgba (H, W, 4), alive (H, W)) of the fragments of `tri_id` (0 where none)."""
+        """(rgba (H, W, 4), alive (H, W)) of the fragments of `tri_id` (0 where none).
+
+        In chunks of `SHADE_CHUNK` pixels; a chunk that no triangle covers is skipped."""
         w_img, h_img = self.size
         covered = (tri_id >= 0).reshape(-1)
         t = jnp.where(covered, tri_id.reshape(-1), 0)
@@ -355,7 +357,13 @@ class _Draw:
             m = -(-n // c)
             tp = jnp.concatenate([t, jnp.zeros((m * c - n,), t.dtype)]).reshape(m, c)
             pp = jnp.concatenate([p, jnp.zeros((m * c - n, 2), p.dtype)]).reshape(m, c, 2)
-            rgba, alive = jax.lax.map(lambda a: self.shade_at(a[0], a[1]), (tp, pp))
+            cp = jnp.concatenate([covered, jnp.zeros((m * c - n,), bool)]).reshape(m, c)
+
+            def chunk(a):
+                empty = lambda: (jnp.zeros((c, 4)), jnp.zeros((c,)))
+                return jax.lax.cond(jnp.any(a[2]), lambda: self.shade_at(a[0], a[1]), empty)
+
+            rgba, alive = jax.lax.map(chunk, (tp, pp, cp))
             rgba, alive = rgba.reshape(-1, 4)[:n], alive.reshape(-1)[:n]
         else:
             rgba, alive = self.shade_at(t, p)
@@ -386,8 +394,9 @@ class _Draw:
         return jnp.where(mask, new, old)
 
 
-def draw_into(d: _Draw, color: jax.Array, depth: jax.Array):
+def draw_into(d: _Draw, color: jax.Array, depth: jax.Array | None):
     """Composite one draw into a target: (color (H, W, 4), depth (H, W)) -> new pair.
+    `depth` None is a cleared depth buffer (1.0 everywhere).
 
     Opaque draws without `kill` keep one fragment per pixel (chosen by the depth test).
     Draws that blend, or that kill fragments, are peeled into layers: blended fragments
@@ -396,8 +405,14 @@ def draw_into(d: _Draw, color: jax.Array, depth: jax.Array):
     surrogate derivative flows). Peeling runs at most `max_layers` layers; more raises.
     """
     st = d.st
+    cleared = depth is None  # a fresh target: every depth test passes against 1.0 (far)
+    if cleared:
+        depth = jnp.ones(color.shape[:2], jnp.float32)
     if st.opaque and not d.prog.kills:
-        tri_id, dep, _ = d.raster(depth=depth)
+        # Against a cleared buffer these tests pass wherever the rasterizer's own depth < 1
+        # does: no depth buffer to gather per fragment.
+        implied = cleared and st.depth_test in ("less", "less_equal", "not_equal", "always")
+        tri_id, dep, _ = d.raster(depth=None if implied else depth)
         rgba, _ = d.shade(tri_id)
         covered = (tri_id >= 0)[..., None]
         out = jnp.where(covered, d.write(rgba, color), color)
@@ -451,7 +466,7 @@ def _composite_tiles(d: _Draw, color, depth):
     flat = color.reshape(-1, 4)
     centres = pixel_ndc(d.size).reshape(-1, 2)
     clip = jax.lax.stop_gradient(d.clip)
-    ftab, itab, starts, ends = _bin(clip, tri, d.size, st.culling, st.depth_test, TILE)
+    ftab, itab, starts, ends = _bin(clip, tri, d.size, st.culling, st.depth_test, TILE, grid=True)
     mode = _Mode("none", "first", st.depth_test, jnp.concatenate([depth.reshape(-1), jnp.ones(1)]))
     off = jnp.arange(TILE * TILE, dtype=jnp.int32)
     mask = jnp.array(st.color_mask)
@@ -495,26 +510,27 @@ def _composite_tiles(d: _Draw, color, depth):
     return flat.reshape(h_img, w_img, 4)
 
 
-def _shade_covered(d: _Draw, t, ndc, covered):
+def _shade_covered(d: _Draw, t, ndc, covered, parts: int = 2):
     """`d.shade_at(t, ndc)` (N fragments) where `covered` (N,) bool; zeros elsewhere.
 
-    The covered fragments are moved to the front and shaded in two halves, the second
-    only when more than half are covered (a triangle's bounding box is usually at least
-    twice its area): one copy of the fragment stage in the program (a `lax.map` of a
-    `lax.cond`), where a choice between a compacted and a full batch compiled it twice.
+    The covered fragments are moved to the front and shaded in `parts` equal parts, a
+    part only when it holds a covered fragment (`lax.map` of a `lax.cond`: one copy of
+    the fragment stage in the program, and no work for the pixels nobody covers). The
+    blended compositor uses 2 parts (a triangle's bounding box is usually at least twice
+    its area); a whole image uses parts of `SHADE_CHUNK` pixels.
     """
     n = t.shape[0]
-    half = -(-n // 2)
-    idx = jnp.nonzero(covered, size=2 * half, fill_value=n - 1)[0]  # covered first
+    part = -(-n // parts)
+    idx = jnp.nonzero(covered, size=parts * part, fill_value=n - 1)[0]  # covered first
     count = jnp.sum(covered)
 
     def one(k):
-        i = jax.lax.dynamic_slice(idx, (k * half,), (half,))
-        empty = lambda: (jnp.zeros((half, 4)), jnp.zeros((half,)))
-        return jax.lax.cond(k * half < count, lambda: d.shade_at(t[i], ndc[i]), empty)
+        i = jax.lax.dynamic_slice(idx, (k * part,), (part,))
+        empty = lambda: (jnp.zeros((part, 4)), jnp.zeros((part,)))
+        return jax.lax.cond(k * part < count, lambda: d.shade_at(t[i], ndc[i]), empty)
 
-    rgba, alive = jax.lax.map(one, jnp.arange(2))
-    keep = jnp.arange(2 * half) < count  # the fill slots repeat the last fragment: drop them
+    rgba, alive = jax.lax.map(one, jnp.arange(parts))
+    keep = jnp.arange(parts * part) < count  # the fill slots repeat the last one: dropped
     dest = jnp.where(keep, idx, n)
     rgba = jnp.zeros((n, 4)).at[dest].set(rgba.reshape(-1, 4), mode="drop")
     return rgba, jnp.zeros((n,)).at[dest].set(alive.reshape(-1), mode="drop")
@@ -602,7 +618,7 @@ def _render_impl(prog, size, states, params, attrs, tri, cam, textures, bg, time
     d = _Draw(prog, size, states, params, attrs, tri, cam, textures, time, xf, nbr)
     w_img, h_img = size
     color = jnp.broadcast_to(bg, (h_img, w_img, 4))
-    img, _ = draw_into(d, color, jnp.ones((h_img, w_img), jnp.float32))
+    img, _ = draw_into(d, color, None)
     return img
 
 
