@@ -481,25 +481,21 @@ def _bin(pos, tri, size, culling, depth_test, tile, grid=False):
     # plane (clip space z < -w): most frames have none, and skip both (2x faster set-up).
     cut = jnp.any(valid & jnp.any(v[..., 2] + v[..., 3] < 0, axis=1))
     tri_index = jnp.arange(n_tri, dtype=jnp.int32)
-    no_second = jnp.zeros((n_tri, 3, 4), v.dtype), jnp.zeros((n_tri,), bool)
+    unclipped = lambda: (
+        jnp.stack([v, jnp.zeros_like(v)]), jnp.stack([jnp.ones_like(valid), jnp.zeros_like(valid)])
+    )  # piece 1 is the triangle itself; no piece 2  # fmt: skip
+    pieces, ok = jax.lax.cond(cut, lambda: _clip_near(v, tri), unclipped)  # (2, T, 3, 4)
 
-    def clipped():
-        pieces, ok = _clip_near(v, tri)  # (2, T, 3, 4), (2, T)
-        return (pieces[0], ok[0]), (pieces[1], ok[1])
+    def tables(args):  # one copy of the set-up in the program, run for piece 2 if needed
+        p, o, needed = args
+        full = lambda: _setup(p, o & valid, tri_index, size, tile, grid)
+        none = lambda: jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(full))
+        return jax.lax.cond(needed, full, none)
 
-    unclipped = lambda: ((v, jnp.ones((n_tri,), bool)), no_second)  # piece 1 is v itself
-    first, second = jax.lax.cond(cut, clipped, unclipped)
-    first_tabs = _setup(first[0], first[1] & valid, tri_index, size, tile, grid)
-    second_tabs = jax.lax.cond(
-        cut,
-        lambda: _setup(second[0], second[1] & valid, tri_index, size, tile, grid),
-        lambda: jax.tree.map(jnp.zeros_like, first_tabs),
-    )  # fmt: skip
-    axis = 1 if grid else 0  # interleaved: (T, 2, ...) -> (2T, ...)
-    ftab, itab, ntiles = (
-        jnp.stack([a, b], axis=axis).reshape((2 * n_tri,) + a.shape[1:])
-        for a, b in zip(first_tabs, second_tabs, strict=True)
-    )  # fmt: skip
+    tabs = jax.lax.map(tables, (pieces, ok, jnp.stack([jnp.bool_(True), cut])))
+    if grid:  # interleaved: (2, T, ...) -> (T, 2, ...)
+        tabs = [jnp.swapaxes(x, 0, 1) for x in tabs]
+    ftab, itab, ntiles = (x.reshape((2 * n_tri,) + x.shape[2:]) for x in tabs)
     ends = jnp.cumsum(ntiles)
     return ftab, itab, ends - ntiles, ends
 
