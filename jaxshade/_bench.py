@@ -404,6 +404,16 @@ def calibration_kernel() -> Callable[[], Any]:
 # Workers (each runs in its own process)
 
 
+def optimised(call: Callable[[], Any]) -> None:
+    """Call a draw again and wait for its optimised executable (`jaxshade._tiered`): a
+    draw's first call is compiled quickly, its second starts the optimising compile in
+    the background; steady-state frames are timed once it has replaced the quick one."""
+    from jaxshade import _tiered
+
+    _ready(call())
+    _tiered.wait()
+
+
 def worker_cell(spec: dict) -> dict:
     """One table cell: first call, forward, value_and_grad, jacfwd, llvmpipe, peak RSS.
 
@@ -427,6 +437,7 @@ def worker_cell(spec: dict) -> dict:
         return js.render(shader, mesh, cam, (size, size), params=p, background=BACKGROUND)
 
     res["first_call_s"] = clock(lambda: render(params))
+    optimised(lambda: render(params))
     fns: dict[str, Callable[[], Any]] = {"forward": lambda: render(params)}
     if spec.get("grad", True):
         target = _ready(render({k: jnp.asarray(v) for k, v in setup.target.items()}))
@@ -520,6 +531,7 @@ def worker_batch(spec: dict) -> dict:
     eyes_j = jnp.asarray(eyes)
     res: dict[str, Any] = {"batch": n}
     res["sequential_first_call_s"] = clock(lambda: js.render(shader, mesh, cams[0], (size, size)))
+    optimised(lambda: js.render(shader, mesh, cams[0], (size, size)))
     res["vmap_first_call_s"] = clock(lambda: batched(eyes_j))
     out = np.asarray(batched(eyes_j))
     seq = [np.asarray(js.render(shader, mesh, c, (size, size))) for c in cams]
@@ -568,6 +580,8 @@ def worker_first_call(spec: dict) -> dict:
         frame = lambda: js.render(effect, mesh, cam, (size, size), **kw)
     res["first_call_s"] = clock(frame)
     res["second_call_s"] = clock(frame)
+    optimised(frame)
+    res["optimised_frame_s"] = clock(frame)
     res["rss_mb"] = rss_mb()
     return res
 
@@ -1292,15 +1306,16 @@ def _first_rows(results: dict) -> list[list[str]]:
     rows = []
     for f in results.get("first_calls", []):
         if "error" in f:
-            rows.append([f.get("effect", "?"), "error: " + f["error"], "", ""])
+            rows.append([f.get("effect", "?"), "error: " + f["error"], "", "", ""])
         else:
-            rows.append(
-                [f["effect"], f["mesh"], f"{f['first_call_s']:.2f}", _ms(f["second_call_s"])]
-            )
+            rows.append([
+                f["effect"], f["mesh"], f"{f['first_call_s']:.2f}", _ms(f["second_call_s"]),
+                _ms(f.get("optimised_frame_s")),
+            ])  # fmt: skip
     return rows
 
 
-FIRST_HEADER = ("effect", "mesh", "first call s", "second call ms")
+FIRST_HEADER = ("effect", "mesh", "first call s", "second call ms", "optimised frame ms")
 
 
 def _lin_rows(results: dict) -> list[list[str]]:

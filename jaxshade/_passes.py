@@ -38,6 +38,7 @@ from ._render import (
     mesh_topology,
 )
 from ._states import make_states
+from ._tiered import TieredJit
 
 
 @dataclass
@@ -200,4 +201,4 @@ def _passes_impl(statics, size, dyn, bg, time):
     return screen[0], targets
 
 
-_passes_jit = jax.jit(_passes_impl, static_argnums=(0, 1))
+_passes_jit = TieredJit(_passes_impl, static_argnums=(0, 1))  # see `jaxshade._tiered`

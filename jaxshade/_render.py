@@ -45,6 +45,7 @@ from ._raster import (
 from ._shader import program_of as _program  # a shader's own errors pass unchanged
 from ._states import States, blend, blend_affine, is_affine, make_states
 from ._texture import construct_mip, texture
+from ._tiered import TieredJit
 
 
 TRACES = {"render": 0}  # incremented each time the draw is traced (tests count retraces)
@@ -622,7 +623,9 @@ def _render_impl(prog, size, states, params, attrs, tri, cam, textures, bg, time
     return img
 
 
-_render_jit = jax.jit(_render_impl, static_argnums=(0, 1, 2))
+# Compiled in tiers on the CPU (a quick first compile, the optimised one in the
+# background from the second call on): see `jaxshade._tiered`.
+_render_jit = TieredJit(_render_impl, static_argnums=(0, 1, 2))
 
 
 def render(

@@ -1,0 +1,96 @@
+"""Tiered compilation (jaxshade._tiered): a quick first compile, the optimised executable
+built in the background from the second call on, the same images from both, a marker
+that lets a later process load the optimised one, and the plain jit under a trace."""
+
+import os
+
+import jax
+import numpy as np
+import pytest
+from shaders import Lambert
+
+import jaxshade as js
+from jaxshade import _render, _tiered
+
+
+SIZE = (20, 16)
+CAM = js.Camera.look_at(eye=(0.4, 0.5, 2.6))
+
+
+@pytest.fixture
+def tiers(monkeypatch, tmp_path):
+    """Tiers on, a persistent cache of this test's own, a fresh tiered draw function."""
+    monkeypatch.setenv("JAXSHADE_TIERED", "1")
+    old_dir = jax.config.jax_compilation_cache_dir  # pyright: ignore[reportAttributeAccessIssue]
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path))
+    monkeypatch.setattr(_render, "_render_jit", _tiered.TieredJit(_render._render_impl, (0, 1, 2)))
+    # The suite compiles without fusion emitters (tests/conftest.py): the optimised tier
+    # turns them on here, so that its executable really differs from the quick one.
+    monkeypatch.setattr(_tiered, "OPTIMISED_OPTIONS", {"xla_cpu_use_fusion_emitters": True})
+    yield tmp_path
+    _tiered.wait()
+    jax.config.update("jax_compilation_cache_dir", old_dir)
+
+
+def close(a, b):
+    """The same operations fused differently: equal to float32 round-off."""
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
+
+
+def _plain(shader, mesh, params):
+    """The same draw through a plain `jax.jit` (the reference executable)."""
+    args = _render.render_args(shader, mesh, CAM, SIZE, params, None, (0, 0, 0, 1), 0.0,
+                               None, None, True)  # fmt: skip
+    return np.asarray(jax.jit(_render._render_impl, static_argnums=(0, 1, 2))(*args))
+
+
+def test_quick_then_optimised_same_images_no_retrace(tiers):
+    shader, mesh = Lambert(), js.meshes.icosphere(1)
+    counts, traces = dict(_tiered.COUNTS), _render.TRACES["render"]
+    first = np.asarray(js.render(shader, mesh, CAM, SIZE))
+    assert _tiered.COUNTS["quick"] == counts["quick"] + 1  # the first call: quick compile
+    second = np.asarray(js.render(shader, mesh, CAM, SIZE, params={"ambient": 0.3}))
+    _tiered.wait()
+    assert _tiered.COUNTS["background"] == counts["background"] + 1  # optimised, once
+    third = np.asarray(js.render(shader, mesh, CAM, SIZE, params={"ambient": 0.3}))
+    close(second, third)  # quick and optimised agree
+    assert not np.array_equal(first, third)  # the parameter is an input, traced once:
+    assert _render.TRACES["render"] == traces + 1  # both tiers compile one lowering
+    for _ in range(3):  # no further compile of either kind
+        js.render(shader, mesh, CAM, SIZE, params={"ambient": 0.5})
+    _tiered.wait()
+    assert _tiered.COUNTS["quick"] == counts["quick"] + 1
+    assert _tiered.COUNTS["background"] == counts["background"] + 1
+    np.testing.assert_array_equal(first, _plain(shader, mesh, None))  # same options
+    close(third, _plain(shader, mesh, {"ambient": 0.3}))
+
+
+def test_marker_loads_the_optimised_executable_directly(tiers):
+    shader, mesh = Lambert(), js.meshes.icosphere(1)
+    js.render(shader, mesh, CAM, SIZE)
+    js.render(shader, mesh, CAM, SIZE)  # starts the optimising compile
+    _tiered.wait()
+    markers = os.listdir(tiers / "jaxshade-optimised")
+    assert len(markers) == 1
+    # A new process would start with an empty table of executables: a fresh TieredJit.
+    _render._render_jit = _tiered.TieredJit(_render._render_impl, (0, 1, 2))
+    counts = dict(_tiered.COUNTS)
+    img = np.asarray(js.render(shader, mesh, CAM, SIZE))
+    assert _tiered.COUNTS["optimised"] == counts["optimised"] + 1
+    assert _tiered.COUNTS["quick"] == counts["quick"]
+    close(img, _plain(shader, mesh, None))
+
+
+def test_under_a_trace_and_when_off_it_is_the_plain_jit(tiers, monkeypatch):
+    shader, mesh = Lambert(), js.meshes.icosphere(1)
+    counts = dict(_tiered.COUNTS)
+
+    def loss(a):
+        return js.render(shader, mesh, CAM, SIZE, params={"ambient": a}).mean()
+
+    g = jax.grad(loss)(0.2)
+    assert np.isfinite(float(g)) and float(g) > 0  # brighter ambient, brighter image
+    monkeypatch.setenv("JAXSHADE_TIERED", "0")
+    js.render(shader, mesh, CAM, SIZE)
+    js.render(shader, mesh, CAM, SIZE)
+    assert _tiered.COUNTS == counts  # neither compiled through the tiers
