@@ -3,12 +3,14 @@ optimised one in the background.
 
 XLA's CPU backend spends most of a draw's first call generating code with its fusion
 emitters; without them (`xla_cpu_use_fusion_emitters=False`, a per-compile option) the
-same program compiles in about half the time and runs 10-20% slower, with the same
-values. So a draw called from Python (not under a trace) is compiled that quick way on
-its first call, and on its second call, when it is evidently being called again, the
-optimised executable is compiled in a background thread and replaces the quick one as
-soon as it is ready. A one-off render (the command line, `jaxshade demo`) pays the quick
-compile only; a loop of renders runs at full speed after a few frames.
+same program compiles in about half the time and runs 10-20% slower (the same
+operations, fused differently: equal images on every single-pass effect at the default
+settings, in general equal to float32 round-off). So a draw called from Python (not
+under a trace) is compiled that quick way on its first call, and on its second call,
+when it is evidently being called again, the optimised executable is compiled in a
+background thread and replaces the quick one as soon as it is ready. A one-off render
+(the command line, `jaxshade demo`) pays the quick compile only; a loop of renders runs
+at full speed after a few frames.
 
 A marker in the persistent compilation cache's directory records that a program's
 optimised executable is cached there; a later process then loads that executable

@@ -7,6 +7,9 @@ import sys
 sys.path.insert(0, os.path.dirname(__file__))  # tests/reference.py, tests/gl_reference.py
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("JAXSHADE_NO_CACHE", "1")  # tests stay hermetic: no on-disk XLA cache
+# One compile per draw: tiered compilation (jaxshade._tiered) compiles a draw called
+# again a second time, optimised, in the background; test_tiered turns it on itself.
+os.environ.setdefault("JAXSHADE_TIERED", "0")
 # Tests are compile-bound (tiny images, many distinct draws): XLA's CPU backend at LLVM
 # optimisation level 0 compiles about twice as fast. It changes speed, not values (no
 # fast-math either way), and the benchmarks run at the default level.
@@ -45,22 +48,29 @@ if "jax" in sys.modules and os.environ.get("JAX_COMPILATION_CACHE_DIR"):  # impo
 # worker busy while the other has finished. Order within a file is unchanged.
 LONGEST_FIRST = (
     "test_gradients.py",
-    "test_lab_waves_browser.py",
-    "test_fit_starts.py",
-    "test_lab_browser.py",
-    "test_examples.py",
-    "test_glsl.py",
-    "test_effects_seed2.py",
-    "test_shard.py",
-    "test_cli.py",
-    "test_render.py",
     "test_fit.py",
-    "test_effects.py",
-    "test_gl_default.py",
+    "test_shard.py",
+    "test_lab_waves_browser.py",
+    "test_glsl.py",
+    "test_examples.py",
+    "test_render.py",
+    "test_lab_browser.py",
     "test_composite.py",
+    "test_fit_scene.py",
+    "test_fit_starts.py",
+    "test_states.py",
+    "test_effects_seed2.py",
     "test_lab.py",
     "test_fit_callback.py",
     "test_fit_success.py",
+    "test_effects.py",
+    "test_rasterize.py",
+    "test_lm.py",
+    "test_share.py",
+    "test_readme.py",
+    "test_meshio.py",
+    "test_gl_default.py",
+    "test_cli.py",
 )
 
 

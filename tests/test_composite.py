@@ -126,11 +126,12 @@ def test_gradient_through_one_pass_compositing_matches_finite_differences():
         return jnp.sum(weights * img**2)
 
     x = jnp.array([0.3, 0.6, 0.2, 0.7])
-    g = jax.grad(loss)(x)
-    jf = jax.jacfwd(loss)(x)
-    eps = 1e-2
+    # Both modes in one program (one compile), each computed on its own; the differences
+    # from one compiled loss.
+    g, jf = jax.jit(lambda x: (jax.grad(loss)(x), jax.jacfwd(loss)(x)))(x)
+    loss_j, eps = jax.jit(loss), 1e-2
     fd = np.array(
-        [(loss(x.at[i].add(eps)) - loss(x.at[i].add(-eps))) / (2 * eps) for i in range(4)]
+        [(loss_j(x.at[i].add(eps)) - loss_j(x.at[i].add(-eps))) / (2 * eps) for i in range(4)]
     )
     np.testing.assert_allclose(np.asarray(g), fd, rtol=2e-3, atol=1e-3)
     np.testing.assert_allclose(np.asarray(jf), np.asarray(g), rtol=1e-5, atol=1e-6)

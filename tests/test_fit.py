@@ -479,8 +479,10 @@ def test_levenberg_marquardt_needs_5x_fewer_renders_than_nelder_mead():
     target = fit.render_target(shader, mesh, cam, (12, 12), hidden)
     needed = {}
     for solver, steps in (("levenberg-marquardt", 100), ("nelder-mead", 600)):
+        # Stopped by the callback once the loss is at 1e-7: what follows is not compared.
         res = fit.fit(shader, mesh, cam, target, params=list(hidden), init=start, solver=solver,
-                      max_steps=steps, rtol=1e-7, atol=1e-9, progress=False)  # fmt: skip
+                      max_steps=steps, rtol=1e-7, atol=1e-9, progress=False,
+                      callback=lambda p: p.loss <= 1e-7)  # fmt: skip
         hits = [n for loss, n in zip(res.history, res.render_counts, strict=True) if loss <= 1e-7]
         assert hits, f"{solver} never reached a loss of 1e-7: {res}"
         needed[solver] = hits[0]

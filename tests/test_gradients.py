@@ -15,6 +15,8 @@ Everything is a scalar functional F = sum(W * image[..., :3]) with smooth fixed 
 W, so a derivative is one number per parameter component. Images are <= 32 x 32.
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -65,12 +67,14 @@ def central_differences(f, x0, h: float) -> np.ndarray:
     return np.array(out)
 
 
-def both_modes(f, x0) -> tuple[np.ndarray, np.ndarray]:
-    """(forward-mode, reverse-mode) derivatives of the scalar f at x0, flattened."""
+def both_modes(f, x0, *args) -> tuple[np.ndarray, np.ndarray]:
+    """(forward-mode, reverse-mode) derivatives of the scalar f(x, *args) with respect to
+    x at x0, flattened. `args` are arrays passed to the program (not constants in it), so
+    calls that differ only in them share one compile."""
     x0 = jnp.asarray(x0, jnp.float32)
     # One program holds both (one compile; XLA shares their common forward pass), and
     # each mode is still computed on its own: jvp for one, vjp for the other.
-    fwd, rev = jax.jit(lambda x: (jax.jacfwd(f)(x), jax.grad(f)(x)))(x0)
+    fwd, rev = jax.jit(lambda x, *a: (jax.jacfwd(f)(x, *a), jax.grad(f)(x, *a)))(x0, *args)
     return np.asarray(fwd).reshape(-1), np.asarray(rev).reshape(-1)
 
 
@@ -79,12 +83,13 @@ def relative_error(got: np.ndarray, want: np.ndarray) -> float:
     return float(np.linalg.norm(got - want) / np.linalg.norm(want))
 
 
-def check_edge_gradient(f, x0, h: float):
-    """Both modes at normal resolution against the 4x4-supersampled differences."""
-    fwd, rev = both_modes(f, x0)
+def check_edge_gradient(f, x0, h: float, *args):
+    """Both modes at normal resolution against the 4x4-supersampled differences (of
+    f(x, *args), `args` passed as in `both_modes`)."""
+    fwd, rev = both_modes(lambda x, *a: f(x, *a), x0, *args)
     # The reference: differences of the 4x4-supersampled *blended* render, a smooth
     # stand-in for the pixel-area average (the aliased one is a staircase at step h).
-    fd = central_differences(lambda v: f(v, SUPER, "blend"), x0, h)
+    fd = central_differences(lambda v: f(v, *args, s=SUPER, antialias="blend"), x0, h)
     np.testing.assert_allclose(fwd, rev, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
     err = relative_error(fwd, fd)
     assert err <= EDGE_RTOL, f"analytic {fwd}, supersampled differences {fd}: error {err:.3f}"
@@ -179,14 +184,27 @@ def test_2d_translation_matches_supersampled_differences(mesh_name):
     v0 = (0.0371, 0.0583)
     # The plainest case first: moving the shape inside the image keeps its area (the sum
     # of its pixels), so d(area)/d(offset) ~ 0; 0.15 x a 4-pixel edge's derivative at most.
+    # (The weights are an argument of the program: the check below reuses its compile.)
     ones = jnp.ones((n, n, 3), jnp.float32) / 3
-    fwd, rev = both_modes(lambda v: f(v, ones), v0)
+    fwd, rev = both_modes(f, v0, ones)
     np.testing.assert_allclose(fwd, rev, atol=1e-3)
     assert np.abs(fwd).max() < EDGE_RTOL * (n / 2) * 4, f"d(area)/d(offset) = {fwd}"
     # Smooth weights: h is 2 sample spacings of the reference (2 / (16 * 4) NDC each),
     # since the quad's edges are axis-aligned and all their rows cross samples together.
-    wts = weights(n, n)
-    check_edge_gradient(lambda v, s=1, aa=True: f(v, wts, s, aa), v0, h=4.0 / (n * SUPER))
+    check_edge_gradient(f, v0, 4.0 / (n * SUPER), weights(n, n))
+
+
+@jax.jit
+def _edge_image(d, slant):
+    """(9, 9) antialiased coverage of one long triangle whose right edge, slanted by
+    `slant`, crosses x = d (NDC / 1.7); slant is an argument: one compile for every slant."""
+    tri = jnp.array([[0, 1, 2]], jnp.int32)
+    xy = jnp.stack([jnp.array([-30.0, -3.0]), jnp.stack([d - 3 * slant, -3.0]),
+                    jnp.stack([d + 3 * slant, 3.0])])  # fmt: skip
+    pos = jnp.concatenate([xy * 1.7, jnp.full((3, 2), 1.7) * jnp.array([0.5, 1.0])], 1)
+    r = js.rasterize(pos, tri, (9, 9), culling="none")
+    col = jnp.broadcast_to(jnp.where(r.tri_id >= 0, 1.0, 0.0)[..., None], (9, 9, 3))
+    return js.antialias(col, r, pos, tri, behind=jnp.zeros(3))[..., 0]
 
 
 @pytest.mark.parametrize("slant", [0.0, 0.013, 0.21, 0.9])
@@ -196,18 +214,9 @@ def test_antialiasing_is_continuous_as_an_edge_crosses_pixel_centres(slant):
     rasterizer decides coverage on vertices snapped to 1/16 pixel, the blend on the exact
     edge; where they disagree the blend used to drop out (a jump of 0.5 at a pixel, what
     stalled the 128² waves fit on a plateau). Now a jump is at most the snapping offset."""
-    tri = jnp.array([[0, 1, 2]], jnp.int32)
-
-    @jax.jit
-    def image(d):
-        xy = jnp.stack([jnp.array([-30.0, -3.0]), jnp.stack([d - 3 * slant, -3.0]),
-                        jnp.stack([d + 3 * slant, 3.0])])  # fmt: skip
-        pos = jnp.concatenate([xy * 1.7, jnp.full((3, 2), 1.7) * jnp.array([0.5, 1.0])], 1)
-        r = js.rasterize(pos, tri, (9, 9), culling="none")
-        col = jnp.broadcast_to(jnp.where(r.tri_id >= 0, 1.0, 0.0)[..., None], (9, 9, 3))
-        return js.antialias(col, r, pos, tri, behind=jnp.zeros(3))[..., 0]
-
-    steps = np.stack([np.asarray(image(jnp.float32(d))) for d in np.linspace(-0.03, 0.03, 201)])
+    sl = jnp.float32(slant)
+    steps = np.stack([np.asarray(_edge_image(jnp.float32(d), sl))
+                      for d in np.linspace(-0.03, 0.03, 201)])  # fmt: skip
     covered = steps.sum(axis=(1, 2))
     assert covered[-1] - covered[0] > 9 * 0.2  # the edge did move across the column
     jumps = np.abs(np.diff(steps, axis=0)).max()
@@ -299,6 +308,7 @@ class Steps(js.Shader):
         return self.float4(v, v * 0.5, 1.0 - v, 1.0)
 
 
+@functools.cache
 def _uv(n: int) -> np.ndarray:
     """(n, n) u of each pixel centre of the full-screen quad, as `Steps` interpolates it."""
 

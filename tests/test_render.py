@@ -89,7 +89,19 @@ def test_grad_and_jacfwd_of_shading_params_match_finite_differences():
     target = render({"ambient": 0.3, "diffuse color": (0.2, 0.9, 0.4, 1.0)})
     c0 = jnp.array([0.8, 0.3, 0.6, 1.0])
     dc = jnp.array([0.3, -0.2, 0.5, 0.0])
-    img, d_img = jax.jvp(lambda c: render({"diffuse color": c}), (c0,), (dc,))
+    l0 = jnp.array([1.0, -1.0, -1.0])
+
+    def loss(c):
+        return jnp.mean((render({"diffuse color": c}) - target) ** 2)
+
+    def pixels(light):
+        return render({"light direction": light})[8:16, 8:16, 0].reshape(-1)
+
+    # The three derivatives in one program (one compile), each computed on its own:
+    # a jvp, a vjp (grad) and a batched jvp (jacfwd).
+    (img, d_img), g, jac = jax.jit(lambda c, t, light: (
+        jax.jvp(lambda c: render({"diffuse color": c}), (c,), (t,)), jax.grad(loss)(c),
+        jax.jacfwd(pixels)(light)))(c0, dc, l0)  # fmt: skip
     np.testing.assert_array_equal(img, render({"diffuse color": c0}, antialias=False))
     blend = jax.jit(lambda c: render({"diffuse color": c}, antialias="blend"))
     assert np.abs(np.asarray(blend(c0)) - np.asarray(img)).max() > 0.1  # the blend differs
@@ -97,18 +109,9 @@ def test_grad_and_jacfwd_of_shading_params_match_finite_differences():
     fd = (np.asarray(blend(c0 + h * dc)) - np.asarray(blend(c0 - h * dc))) / (2 * h)
     np.testing.assert_allclose(d_img, fd, atol=2e-4)  # its derivative is the default's
 
-    def loss(c):
-        return jnp.mean((render({"diffuse color": c}) - target) ** 2)
-
-    g = jax.grad(loss)(c0)
     want = 2 * np.mean((np.asarray(img) - np.asarray(target)) * np.asarray(d_img))
     np.testing.assert_allclose(float(g @ dc), want, rtol=1e-4, atol=1e-8)
 
-    def pixels(light):
-        return render({"light direction": light})[8:16, 8:16, 0].reshape(-1)
-
-    l0 = jnp.array([1.0, -1.0, -1.0])
-    jac = jax.jacfwd(pixels)(l0)
     fdj = _fd(lambda v: np.asarray(pixels(jnp.asarray(v))), l0, 1e-2)
     assert jac.shape == (64, 3)
     np.testing.assert_allclose(jac, fdj, atol=2e-3)

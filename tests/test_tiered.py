@@ -24,8 +24,8 @@ def tiers(monkeypatch, tmp_path):
     old_dir = jax.config.jax_compilation_cache_dir  # pyright: ignore[reportAttributeAccessIssue]
     jax.config.update("jax_compilation_cache_dir", str(tmp_path))
     monkeypatch.setattr(_render, "_render_jit", _tiered.TieredJit(_render._render_impl, (0, 1, 2)))
-    # The suite compiles without fusion emitters (tests/conftest.py): the optimised tier
-    # turns them on here, so that its executable really differs from the quick one.
+    # The optimised tier with fusion emitters on whatever the process's XLA_FLAGS, so that
+    # its executable really differs from the quick one.
     monkeypatch.setattr(_tiered, "OPTIMISED_OPTIONS", {"xla_cpu_use_fusion_emitters": True})
     yield tmp_path
     _tiered.wait()
@@ -37,11 +37,16 @@ def close(a, b):
     np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
 
 
-def _plain(shader, mesh, params):
-    """The same draw through a plain `jax.jit` (the reference executable)."""
+def _plain(shader, mesh, params, options=None):
+    """The same draw through a plain `jax.jit` (the reference executable), compiled with
+    the compiler `options` (None: the process's, as `jax.jit` does)."""
     args = _render.render_args(shader, mesh, CAM, SIZE, params, None, (0, 0, 0, 1), 0.0,
                                None, None, True)  # fmt: skip
-    return np.asarray(jax.jit(_render._render_impl, static_argnums=(0, 1, 2))(*args))
+    fn = jax.jit(_render._render_impl, static_argnums=(0, 1, 2))
+    if options is None:
+        return np.asarray(fn(*args))
+    exe = fn.lower(*args).compile(compiler_options=options)
+    return np.asarray(exe(*[a for i, a in enumerate(args) if i > 2]))
 
 
 def test_quick_then_optimised_same_images_no_retrace(tiers):
@@ -61,7 +66,7 @@ def test_quick_then_optimised_same_images_no_retrace(tiers):
     _tiered.wait()
     assert _tiered.COUNTS["quick"] == counts["quick"] + 1
     assert _tiered.COUNTS["background"] == counts["background"] + 1
-    np.testing.assert_array_equal(first, _plain(shader, mesh, None))  # same options
+    np.testing.assert_array_equal(first, _plain(shader, mesh, None, _tiered.QUICK_OPTIONS))
     close(third, _plain(shader, mesh, {"ambient": 0.3}))
 
 
