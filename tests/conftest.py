@@ -16,6 +16,13 @@ os.environ.setdefault("JAXSHADE_TIERED", "0")
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     flags = os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
     os.environ["XLA_FLAGS"] = flags.strip()
+# And without XLA's CPU fusion emitters (the quick tier of `jaxshade._tiered`): about 40%
+# less compile time. Two different programs (sharded and not, a selector and per-node
+# draws) then agree to ~1e-5 rather than bit for bit, so the tests comparing programs
+# compare at 1e-4, far below what a wrong view, shard or node changes (> 0.05).
+if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    flags = os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false"
+    os.environ["XLA_FLAGS"] = flags.strip()
 
 # One XLA compilation cache per test run, shared by its processes: the xdist workers and
 # the subprocesses tests start inherit it through the environment (JAX reads these

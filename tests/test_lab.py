@@ -274,10 +274,12 @@ def test_selector_previews_equal_exact_draws_and_compile_once(client, lab):
     sc.raw_values(drawable[::-1][:5], {"ambient": 0.6})
     assert sc.value_traces == traces  # any set, any values: the same compiled function
     np.testing.assert_array_equal(every[[drawable.index(k) for k in some]], first)
-    # the exact path (one draw per node, an independent compile) gives the same values
+    # the exact path (one draw per node, an independent compile) gives the same values,
+    # to the ~1e-4 two programs fused differently differ by at the suite's compile options
+    # (tests/conftest.py); a wrong node's values differ by far more
     fn, kept = sc._values_fn(tuple(some))
     exact = np.asarray(fn(sc.arrays({"ambient": 0.4})))
-    np.testing.assert_array_equal(exact[:-1], first)
+    np.testing.assert_allclose(exact[:-1], first, rtol=0, atol=1e-3)
     np.testing.assert_array_equal(exact[-1, ..., 3] > 0.5, cov)
 
 

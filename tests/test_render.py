@@ -102,7 +102,9 @@ def test_grad_and_jacfwd_of_shading_params_match_finite_differences():
     (img, d_img), g, jac = jax.jit(lambda c, t, light: (
         jax.jvp(lambda c: render({"diffuse color": c}), (c,), (t,)), jax.grad(loss)(c),
         jax.jacfwd(pixels)(light)))(c0, dc, l0)  # fmt: skip
-    np.testing.assert_array_equal(img, render({"diffuse color": c0}, antialias=False))
+    # The primal is the aliased image (two programs: equal to ~1e-7 at the suite's compile
+    # options, see docs/testing.md; the blended one differs by more than 0.1, below).
+    np.testing.assert_allclose(img, render({"diffuse color": c0}, antialias=False), atol=1e-5)
     blend = jax.jit(lambda c: render({"diffuse color": c}, antialias="blend"))
     assert np.abs(np.asarray(blend(c0)) - np.asarray(img)).max() > 0.1  # the blend differs
     h = 1e-2

@@ -19,6 +19,11 @@ import pytest
 WORKER = os.path.join(os.path.dirname(__file__), "shard_worker.py")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
+# Two programs (sharded and not) fused differently agree to ~1e-5 at the suite's compile
+# options (tests/conftest.py); a view, parameter or frame sent to the wrong device or
+# shard differs by more than the spread between them (> 0.05).
+PROGRAMS = 1e-4
+
 
 def _env(devices: int) -> dict:
     env = dict(os.environ)
@@ -51,7 +56,7 @@ def test_subprocess_sees_four_devices(four_devices):
 def test_render_batch_of_views_equals_renders_one_view_per_device(four_devices):
     r = four_devices["views"]
     assert r["spread"] > 0.05  # the views differ, so a mix-up would show
-    assert r["diff"] < 1e-6 and r["shard_diff"] < 1e-6
+    assert r["diff"] < PROGRAMS and r["shard_diff"] < PROGRAMS
     # Each of the 4 devices holds (and computed) one of the 4 views.
     assert sorted(d for d, _ in r["shards"]) == [0, 1, 2, 3]
     assert all(shape == [1, 16, 16, 4] for _, shape in r["shards"])
@@ -60,13 +65,13 @@ def test_render_batch_of_views_equals_renders_one_view_per_device(four_devices):
 def test_render_batch_of_params_and_times_padded_to_the_devices(four_devices):
     r = four_devices["params"]
     assert r["shape"] == [3, 16, 16, 4]  # 3 images over 2 devices: padded, then trimmed
-    assert r["spread"] > 0.05 and r["diff"] < 1e-6
+    assert r["spread"] > 0.05 and r["diff"] < PROGRAMS
 
 
 def test_animate_shards_each_batch_and_equals_frame_renders(four_devices):
     r = four_devices["animate"]
     assert r["shape"] == [6, 16, 16, 4]
-    assert r["spread"] > 0.05 and r["diff"] < 1e-6
+    assert r["spread"] > 0.05 and r["diff"] < PROGRAMS
     assert len(r["batch_shards"]) == 2  # 6 frames in batches of 4
     for batch in r["batch_shards"]:
         assert sorted(d for d, _ in batch) == [0, 1, 2, 3]
