@@ -511,27 +511,26 @@ def _composite_tiles(d: _Draw, color, depth):
     return flat.reshape(h_img, w_img, 4)
 
 
-def _shade_covered(d: _Draw, t, ndc, covered, parts: int = 2):
+def _shade_covered(d: _Draw, t, ndc, covered):
     """`d.shade_at(t, ndc)` (N fragments) where `covered` (N,) bool; zeros elsewhere.
 
-    The covered fragments are moved to the front and shaded in `parts` equal parts, a
-    part only when it holds a covered fragment (`lax.map` of a `lax.cond`: one copy of
-    the fragment stage in the program, and no work for the pixels nobody covers). The
-    blended compositor uses 2 parts (a triangle's bounding box is usually at least twice
-    its area); a whole image uses parts of `SHADE_CHUNK` pixels.
+    The covered fragments are moved to the front and shaded in two halves, the second
+    only when more than half are covered (a triangle's bounding box is usually at least
+    twice its area): one copy of the fragment stage in the program (a `lax.map` of a
+    `lax.cond`), where a choice between a compacted and a full batch compiled it twice.
     """
     n = t.shape[0]
-    part = -(-n // parts)
-    idx = jnp.nonzero(covered, size=parts * part, fill_value=n - 1)[0]  # covered first
+    half = -(-n // 2)
+    idx = jnp.nonzero(covered, size=2 * half, fill_value=n - 1)[0]  # covered first
     count = jnp.sum(covered)
 
     def one(k):
-        i = jax.lax.dynamic_slice(idx, (k * part,), (part,))
-        empty = lambda: (jnp.zeros((part, 4)), jnp.zeros((part,)))
-        return jax.lax.cond(k * part < count, lambda: d.shade_at(t[i], ndc[i]), empty)
+        i = jax.lax.dynamic_slice(idx, (k * half,), (half,))
+        empty = lambda: (jnp.zeros((half, 4)), jnp.zeros((half,)))
+        return jax.lax.cond(k * half < count, lambda: d.shade_at(t[i], ndc[i]), empty)
 
-    rgba, alive = jax.lax.map(one, jnp.arange(parts))
-    keep = jnp.arange(parts * part) < count  # the fill slots repeat the last one: dropped
+    rgba, alive = jax.lax.map(one, jnp.arange(2))
+    keep = jnp.arange(2 * half) < count  # the fill slots repeat the last fragment: drop them
     dest = jnp.where(keep, idx, n)
     rgba = jnp.zeros((n, 4)).at[dest].set(rgba.reshape(-1, 4), mode="drop")
     return rgba, jnp.zeros((n,)).at[dest].set(alive.reshape(-1), mode="drop")
