@@ -29,11 +29,10 @@ import numpy as np
 def _clock(fn, rounds: int) -> float:
     import jax
 
-    from jaxshade import _tiered
+    from jaxshade import _bench
 
     jax.block_until_ready(fn())
-    jax.block_until_ready(fn())
-    _tiered.wait()  # a direct `render`'s optimised executable (jaxshade._tiered)
+    _bench.optimised(fn)  # a direct `render`'s optimised executable (jaxshade._tiered)
     best = float("inf")
     for _ in range(rounds):
         t0 = time.perf_counter()

@@ -30,7 +30,7 @@ import threading
 from typing import Any
 
 import jax
-from jax._src.array import ArrayImpl  # concrete arrays (tracers are jax.Array too)
+from jax.core import Tracer
 
 
 QUICK_OPTIONS: dict[str, Any] = {"xla_cpu_use_fusion_emitters": False}
@@ -72,11 +72,6 @@ def _marker(lowered) -> str | None:
     return os.path.join(cache, "jaxshade-optimised", hashlib.sha256(text.encode()).hexdigest())
 
 
-def _traced(x) -> bool:
-    """Whether `x` is a tracer (of `jit`, `grad`, `vmap`...), not a value."""
-    return isinstance(x, jax.Array) and not isinstance(x, ArrayImpl)
-
-
 class _Entry:
     def __init__(self, exe, lowered, marker, optimised: bool):
         self.exe, self.lowered, self.marker, self.optimised = exe, lowered, marker, optimised
@@ -99,7 +94,7 @@ class TieredJit:
     def __call__(self, *args):
         dyn = [a for i, a in enumerate(args) if i not in self.static]
         leaves, tree = jax.tree_util.tree_flatten(dyn)
-        if not enabled() or any(_traced(x) for x in leaves):
+        if not enabled() or any(isinstance(x, Tracer) for x in leaves):
             return self.jit(*args)
         try:
             sig = tuple((x.shape, x.dtype, getattr(x, "weak_type", False)) for x in leaves)
