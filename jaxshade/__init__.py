@@ -8,6 +8,10 @@ every named parameter.
 
 import os as _os
 
+from . import _xlaflags
+
+
+_xlaflags.apply()  # before anything starts JAX's backends (see jaxshade._xlaflags)
 
 # In a source checkout, `effects/` and `fit/` sit beside this package; an installed wheel
 # has them inside it. Either way they import as `jaxshade.effects` and `jaxshade.fit`.

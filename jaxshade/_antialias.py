@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from ._members import any_member
 from ._raster import SUBPIXEL, Rast, pixel_ndc
 
 
@@ -98,11 +99,29 @@ WALK = 6  # triangles walked from the front one to find the silhouette edge cros
 T_SLACK = 1.1 / SUBPIXEL
 
 
-def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil, nbr, horiz, size):
+def _edge_exit(pos, tri, t_id, edge, pf, po):
+    """Fraction t (N,) of the way from pf to po (2, N) NDC at which the segment crosses
+    the line of edge `edge` (N,) int32 (opposite that vertex) of triangles `t_id` (N,):
+    e(pf) / (e(pf) - e(po)), differentiable in `pos` (V, 4). The line's orientation and
+    scale cancel, so it is the walk's t bit for bit (the same products, in the same order,
+    as `edge_table`)."""
+    rows = tri[t_id]  # (N, 3)
+    vj = pos[jnp.take_along_axis(rows, ((edge + 1) % 3)[:, None], 1)[:, 0]]  # (N, 4)
+    vk = pos[jnp.take_along_axis(rows, ((edge + 2) % 3)[:, None], 1)[:, 0]]
+    xj, yj, wj, xk, yk, wk = vj[:, 0], vj[:, 1], vj[:, 3], vk[:, 0], vk[:, 1], vk[:, 3]
+    a, b, c = yj * wk - wj * yk, wj * xk - xj * wk, xj * yk - yj * xk
+    e_f = a * pf[0] + b * pf[1] + c
+    e_o = a * po[0] + b * po[1] + c
+    return e_f / jnp.where(e_f != e_o, e_f - e_o, 1.0)
+
+
+def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil, nbr, horiz, size,
+                 pos, tri):  # fmt: skip
     """Colour changes (delta_a, delta_b) for N pairs of neighbouring pixels (a, b).
 
-    col (N, C); id, dep (N,); p (2, N) NDC pixel centres; `lines` (T, 9); `sil` (T, 3);
-    `nbr` (T, 3); `horiz` (N,) bool: b is a's right neighbour (else the one below).
+    col (N, C); id, dep (N,); p (2, N) NDC pixel centres; `lines` (T, 9) (values only);
+    `sil` (T, 3); `nbr` (T, 3); `horiz` (N,) bool: b is a's right neighbour (else the one
+    below); `pos` (V, 4) clip positions and `tri` (T, 3), through which t is differentiated.
 
     The segment from the front pixel centre to the other is walked through the mesh
     (homogeneous NDC): from the front triangle, out through the edge it leaves by, into
@@ -113,52 +132,74 @@ def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil, n
     pairs for edges steeper than 45 degrees in window space, vertical pairs for the
     others (a slanted edge would otherwise be counted twice). Written edge by edge on
     whole arrays (no small-axis reductions: see _lower).
+
+    The walk itself is discrete (which edges, which triangle): it runs on values and
+    records the edge whose exit t is the blend's (the running maximum of the exits, as
+    clamped below); t is then recomputed differentiably from that one edge's vertices
+    (`_edge_exit`), so reverse mode does not go back through WALK steps of selects.
     """
     w_img, h_img = size
+    lines = jax.lax.stop_gradient(lines)
     a_front = dep_a < dep_b
     front_id = jnp.where(a_front, id_a, id_b)
     id_o = jnp.where(a_front, id_b, id_a)
     ok = (id_a != id_b) & (front_id >= 0)
     pf = jnp.where(a_front, p_a, p_b)
     po = jnp.where(a_front, p_b, p_a)
+    pf_v, po_v = jax.lax.stop_gradient(pf), jax.lax.stop_gradient(po)
+    zi = jnp.zeros(id_a.shape, jnp.int32)
+    zb = jnp.zeros(id_a.shape, bool)
 
     def step(carry, _):
-        cur, t_in, best, steep, walking = carry
+        cur, t_in, src, hit_src, found, steep, walking = carry
         c, s, n = lines[cur].T, sil[cur].T, nbr[cur].T  # (9, N), (3, N), (3, N)
-        t_out, out_sil, out_nbr = jnp.full(cur.shape, 2.0), jnp.zeros(cur.shape, bool), cur
-        out_steep = jnp.zeros(cur.shape, bool)
+        t_out, out_sil, out_nbr = jnp.full(cur.shape, 2.0), zb, cur
+        out_steep, out_edge = zb, zi
         for i in range(3):
-            e_f = c[3 * i] * pf[0] + c[3 * i + 1] * pf[1] + c[3 * i + 2]
-            e_o = c[3 * i] * po[0] + c[3 * i + 1] * po[1] + c[3 * i + 2]
+            e_f = c[3 * i] * pf_v[0] + c[3 * i + 1] * pf_v[1] + c[3 * i + 2]
+            e_o = c[3 * i] * po_v[0] + c[3 * i + 1] * po_v[1] + c[3 * i + 2]
             leaving = e_o < e_f  # decreasing: the segment exits through this edge's line
             t = jnp.where(leaving, e_f / jnp.where(leaving, e_f - e_o, 1.0), 2.0)
             first = leaving & (t < t_out)  # the first exit, by the unclamped t
             t_out = jnp.where(first, t, t_out)
             out_sil = jnp.where(first, s[i], out_sil)
             out_nbr = jnp.where(first, n[i], out_nbr)
+            out_edge = jnp.where(first, i, out_edge)
             # Window-space normal (a·2/W, b·2/H): a steep edge has the larger x part.
             is_steep = jnp.abs(c[3 * i]) * h_img >= jnp.abs(c[3 * i + 1]) * w_img
             out_steep = jnp.where(first, is_steep, out_steep)
         # The segment is inside `cur` from t_in on (the rasterizer put the front centre in
         # the first triangle), so an exit before t_in is snapping or rounding (the centre
-        # just outside the exact edge): it is at t_in.
+        # just outside the exact edge): it is at t_in. `mine`: (triangle, edge, valid) of
+        # the exit that t_out now is (none while it is the initial 0).
+        raised = t_out > t_in
+        now = (cur, out_edge, raised)
+        mine = tuple(jnp.where(raised, new, old) for new, old in zip(now, src, strict=True))
         t_out = jnp.maximum(t_out, t_in)
         # So is an exit up to T_SLACK past the other centre, when the rasterizer put that
         # centre in another triangle than `cur` (the exact edge is just beyond it).
         slack = jnp.where(cur != id_o, T_SLACK, 0.0)
         hit = walking & out_sil & (t_out <= 1.0 + slack)
-        best = jnp.where(hit, jnp.minimum(t_out, 1.0), best)
+        hit_src = tuple(jnp.where(hit, m, h) for m, h in zip(mine, hit_src, strict=True))
+        found = found | hit
         steep = jnp.where(hit, out_steep, steep)
         walking = walking & ~out_sil & (t_out <= 1.0) & (out_nbr >= 0)
         cur = jnp.where(walking, out_nbr, cur)
         t_in = jnp.where(walking, t_out, t_in)
-        return (cur, t_in, best, steep, walking), None
+        src = tuple(jnp.where(walking, m, o) for m, o in zip(mine, src, strict=True))
+        return (cur, t_in, src, hit_src, found, steep, walking), None
 
-    # A scan, not an unrolled loop: one compiled step (compile time), reverse-mode AD.
-    init = (jnp.where(ok, front_id, 0), jnp.zeros(id_a.shape), jnp.full(id_a.shape, 2.0),
-            jnp.zeros(id_a.shape, bool), ok)  # fmt: skip
-    (_, _, best, steep, _), _ = jax.lax.scan(step, init, None, length=WALK)
-    ok = ok & (best <= 1.0) & (steep == horiz)
+    # A scan, not an unrolled loop: one compiled step (compile time).
+    none = (zi, zi, zb)
+    init = (jnp.where(ok, front_id, 0), jnp.zeros(id_a.shape), none, none, zb, zb, ok)
+    (_, _, _, (h_tri, h_edge, h_ok), found, steep, _), _ = jax.lax.scan(
+        step, init, None, length=WALK
+    )
+    ok = ok & found & (steep == horiz)
+    # t: the recorded exit, clamped to the other centre as in the walk (0 when every exit
+    # came before the front centre: snapping, a constant).
+    t_src = _edge_exit(pos, tri, h_tri, h_edge, pf, po)
+    best = jnp.where(h_ok, jnp.minimum(t_src, 1.0), 0.0)
     t = jnp.where(ok, best, 0.5)[:, None]
     col_f = jnp.where(a_front[:, None], col_a, col_b)
     col_o = jnp.where(a_front[:, None], col_b, col_a)
@@ -167,12 +208,46 @@ def _blend_pairs(col_a, col_b, id_a, id_b, dep_a, dep_b, p_a, p_b, lines, sil, n
     return jnp.where(a_front[:, None], d_f, d_o), jnp.where(a_front[:, None], d_o, d_f)
 
 
-BLOCK = 1
-"""Neighbour pairs per candidate block. One: a block of 64 pairs was a candidate when any
-of its pairs was, so chunks carried mostly pairs that blend nothing (cel shading's sphere
-at 256²: 1,118 candidate blocks of 64 pairs for 6,826 candidate pairs, nine chunks where
-one suffices); geometry gradients (value_and_grad of the thickness) 231 -> 84 ms there,
-726 -> 319 ms at 20k triangles, 512² (CPU time, this machine)."""
+WORD = 32  # candidate flags per packed word of `_compaction` (uint32: no 64-bit mode needed)
+
+
+def _compaction(mask: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Packed form of `mask` (N,) bool for `_select`: (words (M,) uint32, the flags in
+    WORD-long groups, bit j = flag WORD*m + j; counts (M,) int32 set bits per word; ends
+    (M,) int32 their inclusive prefix sum, ends[-1] the number of set flags).
+
+    Why: `jnp.nonzero(mask, size=...)` over every neighbour pair of the image (two
+    prefix sums and a scatter of N = 2HW elements) was half of the antialiasing's primal
+    (7 of 14 ms at 512²); packed, the prefix sum runs over N / 32 words and each selected
+    slot finds its flag by binary searches (`_select`), work in the slots, not in N."""
+    n = mask.shape[0]
+    m = -(-n // WORD)
+    flags = jnp.concatenate([mask, jnp.zeros((m * WORD - n,), bool)]).reshape(m, WORD)
+    shifts = jnp.arange(WORD, dtype=jnp.uint32)
+    words = jnp.sum(flags.astype(jnp.uint32) << shifts, axis=1, dtype=jnp.uint32)
+    counts = jax.lax.population_count(words).astype(jnp.int32)
+    return words, counts, jnp.cumsum(counts)
+
+
+def _select(table, start, size: int) -> tuple[jax.Array, jax.Array]:
+    """Indices (size,) int32 of the set flags number start .. start + size - 1 (in index
+    order) of the mask packed in `table` (`_compaction`), and which slots hold one (size,)
+    bool (the others hold index 0)."""
+    words, counts, ends = table
+    k = start + jnp.arange(size, dtype=jnp.int32)
+    valid = k < ends[-1]
+    m = jnp.minimum(jnp.searchsorted(ends, k, side="right"), ends.shape[0] - 1)
+    r = k - (ends[m] - counts[m])  # rank of the wanted flag within its word
+    x, pos = words[m], jnp.zeros((size,), jnp.int32)
+    width = WORD // 2
+    while width:  # binary search for the r-th set bit of x
+        low = jax.lax.population_count(x & jnp.uint32((1 << width) - 1)).astype(jnp.int32)
+        high = r >= low
+        r = jnp.where(high, r - low, r)
+        x = jnp.where(high, x >> jnp.uint32(width), x)
+        pos = jnp.where(high, pos + width, pos)
+        width //= 2
+    return jnp.where(valid, m * WORD + pos, 0), valid
 
 
 def _pairs(h: int, w: int, border: bool):
@@ -298,16 +373,9 @@ def _blend(color, rast, pos, tri, nbr, capacity, behind):
         p = jnp.concatenate([p, v_p], axis=1)
         ids = jnp.concatenate([ids, jnp.full((n_virtual,), -1, ids.dtype)])
         dep = jnp.concatenate([dep, jnp.ones((n_virtual,), dep.dtype)])
-    # Pairs in blocks of BLOCK neighbours; a block is a candidate when one of its pairs
-    # shows two different triangles, one of which has a silhouette edge.
-    pad = (-pa.shape[0]) % BLOCK  # padding pairs join pixel 0 to itself: they blend nothing
-    pa = np.concatenate([pa, np.zeros(pad, np.int32)]).reshape(-1, BLOCK)
-    pb = np.concatenate([pb, np.zeros(pad, np.int32)]).reshape(-1, BLOCK)
-    horiz = np.concatenate([horiz, np.zeros(pad, bool)]).reshape(-1, BLOCK)
-    n_blocks = pa.shape[0]
-    # Per pixel, then per pair with shifted slices (in the order of `_pairs`).
+    # A pair is a candidate when it shows two different triangles, one of which is within
+    # WALK - 1 steps of a silhouette edge (the walk can reach it).
     id2 = rast.tri_id
-    # Triangles within WALK - 1 steps of a silhouette edge (the walk can reach it).
     near = jnp.any(sil, axis=1)
     for _ in range(WALK - 1):
         near = near | jnp.any(near[jnp.maximum(nbr, 0)] & (nbr >= 0), axis=1)
@@ -317,24 +385,21 @@ def _blend(color, rast, pos, tri, nbr, capacity, behind):
     cand = [cand_h.reshape(-1), cand_v.reshape(-1)]
     if behind is not None:  # border pixels on a silhouette triangle (order of `_pairs`)
         cand += [on_sil[:, 0], on_sil[:, -1], on_sil[0], on_sil[-1]]
-    cand = jnp.concatenate([*cand, jnp.zeros(pad, bool)])
-    block_cand = jnp.any(cand.reshape(n_blocks, BLOCK), axis=1)  # (n_blocks,)
+    table = _compaction(jnp.concatenate(cand))
+    n_pairs = pa.shape[0]
     cap = int(capacity) if capacity is not None else 16 * (w + h)
-    cap = max(1, min(-(-cap // BLOCK), n_blocks))  # in blocks
-    rank = jnp.cumsum(block_cand) - 1
-    n_cand = rank[-1] + 1
+    cap = max(1, min(cap, n_pairs))
+    n_cand = table[2][-1]
     pa_j, pb_j, horiz_j = jnp.asarray(pa), jnp.asarray(pb), jnp.asarray(horiz)
 
     def chunk(k, delta):
-        # Candidate blocks number k*cap .. (k+1)*cap - 1 (usually all of them: k = 0).
-        mine = block_cand & (rank >= k * cap) & (rank < (k + 1) * cap)
-        (sel,) = jnp.nonzero(mine, size=cap, fill_value=0)
-        valid = (jnp.arange(cap) < jnp.sum(mine))[:, None]
-        sa = jnp.where(valid, pa_j[sel], 0).reshape(-1)
-        sb = jnp.where(valid, pb_j[sel], 0).reshape(-1)
-        hz = horiz_j[sel].reshape(-1)
-        da, db = _blend_pairs(flat[sa], flat[sb], ids[sa], ids[sb], dep[sa], dep[sb],
-                              p[:, sa], p[:, sb], lines, sil, nbr, hz, (w, h))  # fmt: skip
+        # Candidates number k*cap .. (k+1)*cap - 1 (usually all of them: k = 0).
+        sel, valid = _select(table, k * cap, cap)
+        sa = jnp.where(valid, pa_j[sel], 0)  # an empty slot: pixel 0 with itself, no blend
+        sb = jnp.where(valid, pb_j[sel], 0)
+        hz = horiz_j[sel]
+        da, db = _blend_pairs(flat[sa], flat[sb], ids[sa], ids[sb], dep[sa], dep[sb], p[:, sa],
+                              p[:, sb], lines, sil, nbr, hz, (w, h), pos, tri)  # fmt: skip
         return delta.at[sa].add(da).at[sb].add(db)
 
     # Chunks until every candidate is done: nothing is dropped, however long the
@@ -342,11 +407,12 @@ def _blend(color, rast, pos, tri, nbr, capacity, behind):
     # static-length scan of `lax.cond`s (reverse-mode AD cannot go through a loop of
     # dynamic length), entered only when there are more candidates than one chunk.
     delta = chunk(0, jnp.zeros_like(flat))
-    n_chunks = -(-n_blocks // cap)
+    n_chunks = -(-n_pairs // cap)
     if n_chunks > 1:
 
         def body(delta, k):
-            delta = jax.lax.cond(k * cap < n_cand, lambda d: chunk(k, d), lambda d: d, delta)
+            delta = jax.lax.cond(any_member(k * cap < n_cand), lambda d: chunk(k, d),
+                                 lambda d: d, delta)  # fmt: skip
             return delta, None
 
         def more(delta):
@@ -355,6 +421,9 @@ def _blend(color, rast, pos, tri, nbr, capacity, behind):
         # Rematerialised (`jax.checkpoint`): under reverse mode a `cond` keeps the
         # residuals of both branches, so an untaken scan of chunks would otherwise
         # write and read WALK x capacity residuals per chunk (cel shading's thickness
-        # gradient at 256²: 131 -> 84 ms).
-        delta = jax.lax.cond(n_cand > cap, jax.checkpoint(more), lambda d: d, delta)
+        # gradient at 256²: 131 -> 84 ms). Its inputs are still copied out of the cond
+        # as residuals (JAX's cond partial evaluation forwards none): about 8 of the
+        # 17 ms of the colour gradient of one antialiased draw at 512² (measured).
+        # `any_member`: one real cond under `vmap` (see jaxshade._members).
+        delta = jax.lax.cond(any_member(n_cand > cap), jax.checkpoint(more), lambda d: d, delta)
     return (flat + delta)[: h * w].reshape(color.shape)

@@ -342,6 +342,7 @@ class _FragmentEval:
         self.ctx, self.p = ctx, p
         self.env = dict(ctx.uni)
         self._bary = None
+        self._interp = None
         self._dbary = None
         self._d: dict[int, jax.Array] = {}
 
@@ -349,6 +350,16 @@ class _FragmentEval:
         if self._bary is None:
             self._bary = self.ctx.hooks["bary"](self.p, self.ctx.tri_clip)
         return self._bary
+
+    def interpolated(self):
+        """((K,), (K,)): every varying interpolated with the perspective-correct and with
+        the window-linear barycentrics. Why all at once: the reverse pass then forms the
+        varyings' cotangent (3, K) as one outer product per fragment, not one padded
+        partial sum per varying and vertex (see `jaxshade._render._dense_jvp`)."""
+        if self._interp is None:
+            tv = self.ctx.tri_vary  # (3, K)
+            self._interp = tuple(jnp.sum(b[:, None] * tv, axis=0) for b in self.bary())
+        return self._interp
 
     def dbary(self):
         """((3, 2), (3, 2)): d(barycentrics)/d(window pixel), perspective and linear."""
@@ -368,10 +379,7 @@ class _FragmentEval:
         ctx = self.ctx
         if ins.op == "interpolate":
             o, n, persp = ctx.offsets[ins.args[0]]
-            b_persp, b_lin = self.bary()
-            b = b_persp if persp else b_lin
-            tv = ctx.tri_vary
-            return b[0] * tv[0, o : o + n] + b[1] * tv[1, o : o + n] + b[2] * tv[2, o : o + n]
+            return self.interpolated()[0 if persp else 1][o : o + n]
         if ins.op == "builtin":
             return ctx.hooks[ins.attrs[0]](self.p, ctx.tri_clip, self.bary())
         if ins.op == "sample_texture":

@@ -13,6 +13,7 @@ new value never retraces.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from typing import Any
 
@@ -20,6 +21,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.custom_derivatives import SymbolicZero
 from jaxtyping import Array, Float
 from numpy.typing import ArrayLike
 
@@ -27,6 +29,7 @@ from ._antialias import antialias, neighbours
 from ._cache import ensure_default_cache
 from ._camera import Camera
 from ._compile import FragmentContext, Program, eval_fragment, eval_uniforms, eval_vertex
+from ._members import any_member
 from ._ops import canonical_name
 from ._raster import (
     _SELECT,
@@ -238,6 +241,35 @@ def _builtins(cam: Camera, transform: Any, size, time) -> dict[str, jax.Array]:
 # Per-pixel hooks used by the fragment evaluator
 
 
+def _dense_jvp(f):
+    """`f(p (2,), v (3, 4)) -> array or tuple of arrays`, differentiated through its dense
+    Jacobians: the tangent is `sum(J_p * dp) + sum(J_v * dv)`, with J from `jax.jacfwd`.
+
+    Why: per fragment, f reads v component by component; the transpose of each read is a
+    pad, and XLA's CPU loop emitter evaluates the whole chain of padded partial cotangents
+    once per output element (12 per fragment), which made the reverse pass with respect to
+    clip positions 1/3 of cel shading's gradient. Through J the cotangent of v is one
+    multiply and a 3- or 6-term sum per element. A zero tangent (the pixel position under
+    `grad`, the geometry under the screen-derivative `jacfwd`) costs nothing.
+    """
+    g = jax.custom_jvp(f)
+
+    def rule(primals, tangents):
+        out = f(*primals)
+        t_out = jax.tree.map(jnp.zeros_like, out)
+        for i, t in enumerate(tangents):
+            if isinstance(t, SymbolicZero):
+                continue
+            axes = tuple(range(-t.ndim, 0))
+            jac = jax.jacfwd(f, argnums=i)(*primals)  # leaves: out shape + arg shape
+            t_out = jax.tree.map(lambda acc, j, t=t, axes=axes: acc + jnp.sum(j * t, axes),
+                                 t_out, jac)  # fmt: skip
+        return out, t_out
+
+    g.defjvp(rule, symbolic_zeros=True)
+    return g
+
+
 def _lines(p: jax.Array, v: jax.Array) -> list[jax.Array]:
     """e_i = det(p~, v_j, v_k) for i = 0, 1, 2: the homogeneous edge functions at NDC
     point p (2,) of the triangle with clip vertices v (3, 4); component by component."""
@@ -252,11 +284,7 @@ def _lines(p: jax.Array, v: jax.Array) -> list[jax.Array]:
     return out
 
 
-def persp_bary(p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Barycentrics at NDC point p (2,) of the triangle with clip vertices v (3, 4).
-
-    Returns (perspective-correct (3,), window-linear (3,)).
-    """
+def _persp_bary(p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array]:
     beta = jnp.stack([c[0] * p[0] + c[1] * p[1] + c[2] for c in _lines(p, v)])
     total = beta[0] + beta[1] + beta[2]
     b = beta / jnp.where(total != 0, total, 1.0)
@@ -265,10 +293,78 @@ def persp_bary(p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array]:
     return b, bw / jnp.where(sw != 0, sw, 1.0)
 
 
+@jax.custom_jvp
+def persp_bary(p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Barycentrics at NDC point p (2,) of the triangle with clip vertices v (3, 4).
+
+    Returns (perspective-correct (3,), window-linear (3,)). Differentiated through its
+    closed-form Jacobians (`_bary_jvp`)."""
+    return _persp_bary(p, v)
+
+
+@functools.partial(persp_bary.defjvp, symbolic_zeros=True)
+def _bary_jvp(primals, tangents):
+    """The tangent of (b, bw) as dense Jacobians (3, 3, 4) and (3, 2) applied to (dv, dp).
+
+    Why: written component by component, the reverse pass forms the cotangent of v as a
+    chain of padded partial sums that XLA's CPU loop emitter re-evaluates for each of its
+    12 elements per fragment (a third of cel shading's gradient). Here the Jacobians'
+    shared terms are materialised once (`optimization_barrier`) and the cotangent of v is
+    one multiply and a 3-term sum per element.
+
+    beta_i = p~ . (u_j x u_k) with u the (x, y, w) columns of v and p~ = (p, 1), so
+    d beta_i / d u_j = u_k x p~ and d beta_i / d u_k = p~ x u_j; b = beta / sum(beta) and
+    bw = b w / sum(b w) follow by the quotient rule."""
+    p, v = primals
+    dp, dv = tangents
+    u = jnp.stack([v[:, 0], v[:, 1], v[:, 3]], axis=1)  # (3 vertices, (x, y, w))
+    pt = jnp.stack([p[0], p[1], jnp.ones_like(p[0])])
+    lines = _lines(p, v)
+    beta = jnp.stack([c[0] * p[0] + c[1] * p[1] + c[2] for c in lines])
+    total = beta[0] + beta[1] + beta[2]
+    total = jnp.where(total != 0, total, 1.0)
+    b = beta / total
+    y = b * u[:, 2]
+    sw = y[0] + y[1] + y[2]
+    sw = jnp.where(sw != 0, sw, 1.0)
+    bw = y / sw
+    out = (b, bw)
+    zero = (jnp.zeros((3,)), jnp.zeros((3,)))
+    if isinstance(dv, SymbolicZero) and isinstance(dp, SymbolicZero):
+        return out, zero
+    c = jnp.cross(u, pt[None, :])  # (3, 3): c[m] = u_m x p~
+    b, bw, total, sw, c = jax.lax.optimization_barrier((b, bw, total, sw, c))
+    w = u[:, 2]
+
+    def quotient(d_beta):  # d beta (3, ...) -> (d b, d bw), each (3, ...)
+        ex = (slice(None),) + (None,) * (d_beta.ndim - 1)
+        db = (d_beta - b[ex] * jnp.sum(d_beta, 0)) / total
+        return db, w[ex] * db
+
+    t_b, t_bw = zero
+    if not isinstance(dv, SymbolicZero):
+        z = jnp.zeros((3,))
+        a = jnp.stack([jnp.stack([z, c[2], -c[1]]), jnp.stack([-c[2], z, c[0]]),
+                       jnp.stack([c[1], -c[0], z])])  # (3 i, 3 m, 3): d beta_i / d u_m  # fmt: skip
+        db, dy = quotient(a)
+        dy = dy + b[:, None, None] * jnp.eye(3)[:, :, None] * jnp.array([0.0, 0.0, 1.0])
+        dbw = (dy - bw[:, None, None] * jnp.sum(dy, 0)) / sw
+        du = jnp.stack([dv[:, 0], dv[:, 1], dv[:, 3]], axis=1)
+        t_b = t_b + jnp.sum(db * du, (1, 2))
+        t_bw = t_bw + jnp.sum(dbw * du, (1, 2))
+    if not isinstance(dp, SymbolicZero):
+        d_beta = jnp.stack([jnp.stack([cl[0], cl[1]]) for cl in lines])  # (3, 2)
+        db, dy = quotient(d_beta)
+        dbw = (dy - bw[:, None] * jnp.sum(dy, 0)) / sw
+        t_b = t_b + jnp.sum(db * dp, 1)
+        t_bw = t_bw + jnp.sum(dbw * dp, 1)
+    return out, (t_b, t_bw)
+
+
 def _edge_distance(size):
     w_img, h_img = size
 
-    def f(p, v, bary):
+    def f(p, v):
         # Distance in window pixels to each edge line (the line through the projected
         # edge, which stays right for clipped triangles): |e_i| / |grad_window e_i|.
         out = []
@@ -278,21 +374,23 @@ def _edge_distance(size):
             out.append(jnp.abs(cx * p[0] + cy * p[1] + cw) / norm)
         return jnp.stack(out)
 
-    return f
+    g = _dense_jvp(f)
+    return lambda p, v, bary: g(p, v)
 
 
 def _fragment_position(size):
     w_img, h_img = size
 
-    def f(p, v, bary):
-        b = bary[0]
+    def f(p, v):
+        b = _persp_bary(p, v)[0]
         z = b[0] * v[0, 2] + b[1] * v[1, 2] + b[2] * v[2, 2]
         w = b[0] * v[0, 3] + b[1] * v[1, 3] + b[2] * v[2, 3]
         x_win = (p[0] + 1.0) * 0.5 * w_img
         y_win = (1.0 - p[1]) * 0.5 * h_img
         return jnp.stack([x_win, y_win, (z / w) * 0.5 + 0.5, 1.0 / w])
 
-    return f
+    g = _dense_jvp(f)
+    return lambda p, v, bary: g(p, v)
 
 
 def _texture_hook(textures: dict, mips: dict):
@@ -362,9 +460,11 @@ class _Draw:
 
             def chunk(a):
                 empty = lambda: (jnp.zeros((c, 4)), jnp.zeros((c,)))
-                return jax.lax.cond(jnp.any(a[2]), lambda: self.shade_at(a[0], a[1]), empty)
+                # Skipped unless some batch member covers the chunk (jaxshade._members).
+                shade = lambda: self.shade_at(a[0], a[1])
+                return jax.lax.cond(any_member(a[2]), shade, empty)
 
-            rgba, alive = jax.lax.map(chunk, (tp, pp, cp))
+            rgba, alive = jax.lax.map(jax.checkpoint(chunk), (tp, pp, cp))
             rgba, alive = rgba.reshape(-1, 4)[:n], alive.reshape(-1)[:n]
         else:
             rgba, alive = self.shade_at(t, p)
@@ -527,7 +627,8 @@ def _shade_covered(d: _Draw, t, ndc, covered):
     def one(k):
         i = jax.lax.dynamic_slice(idx, (k * half,), (half,))
         empty = lambda: (jnp.zeros((half, 4)), jnp.zeros((half,)))
-        return jax.lax.cond(k * half < count, lambda: d.shade_at(t[i], ndc[i]), empty)
+        shade = lambda: d.shade_at(t[i], ndc[i])
+        return jax.lax.cond(any_member(k * half < count), shade, empty)  # see _members
 
     rgba, alive = jax.lax.map(one, jnp.arange(2))
     keep = jnp.arange(2 * half) < count  # the fill slots repeat the last fragment: drop them
@@ -614,12 +715,35 @@ def _peel_front_to_back(d: _Draw, color, depth):
     return acc + trans[..., None] * color, (best if d.st.depth_write else depth)
 
 
-def _render_impl(prog, size, states, params, attrs, tri, cam, textures, bg, time, xf, nbr):
+def _draw_image(prog, size, states, params, attrs, tri, cam, textures, bg, time, xf, nbr):
     d = _Draw(prog, size, states, params, attrs, tri, cam, textures, time, xf, nbr)
     w_img, h_img = size
     color = jnp.broadcast_to(bg, (h_img, w_img, 4))
     img, _ = draw_into(d, color, None)
     return img
+
+
+@functools.lru_cache(maxsize=64)
+def _member_by_member(statics):
+    """`_draw_image` for fixed statics, whose undifferentiated `jax.vmap` runs the batch
+    member by member (`sequential_vmap`: a `lax.map`) and whose derivatives are those of
+    the plain draw (custom JVP; `sequential_vmap` has no reverse mode).
+
+    Why: batched, the draw's data-dependent structure (the raster loop, skipped shading
+    chunks, the silhouette chunks) turns into selects that run for every member."""
+    fn = functools.partial(_draw_image, *statics)
+    seq = jax.custom_jvp(jax.custom_batching.sequential_vmap(fn))
+
+    @seq.defjvp
+    def _(primals, tangents):
+        return jax.jvp(fn, primals, tangents)
+
+    return seq
+
+
+def _render_impl(prog, size, states, params, attrs, tri, cam, textures, bg, time, xf, nbr):
+    return _member_by_member((prog, size, states))(params, attrs, tri, cam, textures, bg,
+                                                   time, xf, nbr)  # fmt: skip
 
 
 # Compiled in tiers on the CPU (a quick first compile, the optimised one in the

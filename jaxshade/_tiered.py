@@ -32,9 +32,12 @@ from typing import Any
 import jax
 from jax.core import Tracer
 
+from ._xlaflags import COMPILER_OPTIONS
 
-QUICK_OPTIONS: dict[str, Any] = {"xla_cpu_use_fusion_emitters": False}
-OPTIMISED_OPTIONS: dict[str, Any] = {}  # XLA's defaults (and the process's XLA_FLAGS)
+
+# Both tiers without YNNPACK fusions (jaxshade._xlaflags: in case XLA_FLAGS came too late).
+QUICK_OPTIONS: dict[str, Any] = {"xla_cpu_use_fusion_emitters": False, **COMPILER_OPTIONS}
+OPTIMISED_OPTIONS: dict[str, Any] = dict(COMPILER_OPTIONS)  # otherwise XLA's defaults
 _PENDING: list[threading.Thread] = []
 _LOCK = threading.Lock()
 COUNTS = {"quick": 0, "optimised": 0, "background": 0}  # compiles made, for tests

@@ -511,7 +511,10 @@ def test_multipass_previews_the_main_pass(tmp_path):
     raw, covered = lab.scene.raw_values([color])
     ref = np.asarray(js.parse_shader(json.dumps(lab.doc)).render_scene((16, 16)))
     assert 0.2 < covered.mean() < 1.0  # the main pass's surface, not the background
-    np.testing.assert_allclose(raw[0][covered][:, :3], ref[covered][:, :3], atol=1e-6)
+    # Two programs (the preview's selector and the scene's draw) compute the same float32
+    # values, fused differently: equal to round-off (2.6e-5 seen), not bit for bit; the
+    # wrong pass or a missing shadow map would differ by tenths.
+    np.testing.assert_allclose(raw[0][covered][:, :3], ref[covered][:, :3], atol=2e-4)
     # the shadow map reached the preview: the sampled depth is not all one value
     lo, hi = out[sampled]["range"]
     assert hi > lo

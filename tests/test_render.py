@@ -72,6 +72,26 @@ def test_vmap_over_cameras_equals_loop():
         np.testing.assert_allclose(batched[i], render(camera=js.Camera.look_at(eye=e)), atol=1e-5)
 
 
+def test_grad_of_vmap_over_cameras_equals_sum_of_grads():
+    # Reverse mode through a vmap of the draw (a loss summed over views, the eyes moving
+    # the geometry through the silhouette derivatives): it raised "Transpose rule for
+    # 'stop_gradient' not implemented" when the antialiasing's chunk conds were batched.
+    eyes = jnp.array([[0.0, 0.0, 3.0], [1.0, 0.5, 2.5]])
+    l0 = jnp.array([1.0, -1.0, -1.0])
+
+    def loss(light, eye):
+        img = render({"light direction": light}, camera=js.Camera.look_at(eye=eye))
+        return jnp.mean((img - 0.5) ** 2)
+
+    total = lambda light, es: jnp.sum(jax.vmap(lambda e: loss(light, e))(es))
+    (g_l, g_e), (s_l, s_e) = jax.jit(lambda light, es: (
+        jax.grad(total, argnums=(0, 1))(light, es),
+        jax.vmap(lambda e: jax.grad(loss, argnums=(0, 1))(light, e))(es)))(l0, eyes)  # fmt: skip
+    assert float(jnp.abs(s_e).max()) > 1e-4  # the eyes do move the image
+    np.testing.assert_allclose(g_l, s_l.sum(0), rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(g_e, s_e, rtol=1e-4, atol=1e-7)
+
+
 def _fd(f, x, eps):
     x = np.asarray(x, np.float32)
     out = []

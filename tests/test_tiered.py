@@ -99,3 +99,38 @@ def test_under_a_trace_and_when_off_it_is_the_plain_jit(tiers, monkeypatch):
     js.render(shader, mesh, CAM, SIZE)
     js.render(shader, mesh, CAM, SIZE)
     assert _tiered.COUNTS == counts  # neither compiled through the tiers
+
+
+_FLAG_PROBE = """
+import os, sys
+if sys.argv[1] == "late":
+    import jax.numpy as jnp
+    jnp.zeros(1).block_until_ready()  # JAX's backends start before jaxshade is imported
+import jax, jax.numpy as jnp
+import jaxshade
+f = jax.jit(lambda x: jnp.sum(x * 2.0, axis=1))
+hlo = f.lower(jnp.ones((4096, 3))).compile().as_text()
+print(jaxshade._xlaflags.STATUS, "|", "ynn_fusion" in hlo)
+"""
+
+
+@pytest.mark.parametrize(
+    "env, when, status, ynn",
+    [({}, "early", "set", False), ({"JAXSHADE_XLA_FLAGS": "0"}, "early", "off", True),
+     ({}, "late", "too late", True)],
+)  # fmt: skip
+def test_cpu_flag_turns_ynnpack_fusions_off_unless_asked_or_too_late(env, when, status, ynn):
+    # jaxshade._xlaflags: importing jaxshade before JAX starts its backends hands no
+    # reduction to YNNPACK (a process-wide XLA_FLAGS flag); off with JAXSHADE_XLA_FLAGS=0;
+    # after the backends started it cannot, and says so (its own draws still compile
+    # without them: `jaxshade._tiered` passes the option per compile).
+    import subprocess
+    import sys
+
+    base = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXSHADE_XLA_FLAGS")}
+    out = subprocess.run([sys.executable, "-c", _FLAG_PROBE, when], env={**base, **env},
+                         capture_output=True, text=True, timeout=120, check=True)  # fmt: skip
+    got_status, got_ynn = out.stdout.strip().rsplit("|", 1)
+    assert got_status.strip().startswith(status)
+    assert got_ynn.strip() == str(ynn)
+    assert "ynn_fusion_type" in str(_tiered.QUICK_OPTIONS) + str(_tiered.OPTIMISED_OPTIONS)

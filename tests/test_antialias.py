@@ -1,0 +1,116 @@
+"""The derivative machinery's parts, each against a plain reference.
+
+- `persp_bary`'s closed-form JVP against JAX's own differentiation of the same formula
+  (forward and reverse mode, with respect to the pixel and to the clip positions).
+- The silhouette candidates' packed compaction (`_compaction` / `_select`) against
+  `np.nonzero`.
+- `antialias` with a capacity far below its candidate count (many chunks: the path a
+  long outline takes) against one chunk holding every candidate: the same blended image
+  and the same gradients (nothing dropped, nothing counted twice).
+- `any_member`: a `lax.cond` stays a `cond` under `jax.vmap`.
+
+Small sizes; the end-to-end gradient checks are in test_gradients.py.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from shaders import Lambert
+
+import jaxshade as js
+from jaxshade import _antialias, _render
+from jaxshade._members import any_member
+
+
+def _triangles(n, seed=0):
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(n, 3, 4)).astype(np.float32)
+    v[..., 3] = rng.uniform(0.5, 2.0, size=(n, 3))
+    p = (rng.normal(size=(n, 2)) * 0.3).astype(np.float32)
+    dv = rng.normal(size=(n, 3, 4)).astype(np.float32)
+    dp = rng.normal(size=(n, 2)).astype(np.float32)
+    return jnp.asarray(p), jnp.asarray(v), jnp.asarray(dp), jnp.asarray(dv)
+
+
+def test_barycentric_jvp_matches_autodiff():
+    p, v, dp, dv = _triangles(64)
+    ours = jax.vmap(lambda *a: jax.jvp(_render.persp_bary, a[:2], a[2:]))(p, v, dp, dv)
+    ref = jax.vmap(lambda *a: jax.jvp(_render._persp_bary, a[:2], a[2:]))(p, v, dp, dv)
+    for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(ref), strict=True):
+        scale = np.abs(np.asarray(b)).max(axis=-1, keepdims=True) + 1.0
+        np.testing.assert_allclose(np.asarray(a) / scale, np.asarray(b) / scale, atol=2e-5)
+
+    def loss(f):
+        return lambda p, v: jnp.sum(jnp.sin(f(p, v)[0]) + jnp.cos(3.0 * f(p, v)[1]))
+
+    g = jax.vmap(jax.grad(loss(_render.persp_bary), argnums=(0, 1)))(p, v)
+    g_ref = jax.vmap(jax.grad(loss(_render._persp_bary), argnums=(0, 1)))(p, v)
+    for a, b in zip(g, g_ref, strict=True):
+        scale = np.abs(np.asarray(b)).reshape(64, -1).max(axis=1) + 1.0
+        diff = np.abs(np.asarray(a) - np.asarray(b)).reshape(64, -1).max(axis=1)
+        assert np.all(diff / scale < 2e-5), (diff / scale).max()
+
+
+@pytest.mark.parametrize("density", [0.0, 0.03, 0.5, 1.0])
+def test_packed_compaction_selects_like_nonzero(density):
+    rng = np.random.default_rng(int(density * 100))
+    mask = rng.random(1000) < density  # 1000: not a multiple of the 32-flag word
+    table = jax.jit(_antialias._compaction)(jnp.asarray(mask))
+    want = np.nonzero(mask)[0]
+    assert int(table[2][-1]) == want.size
+    for start in (0, 7, 100, 990):
+        sel, valid = jax.jit(_antialias._select, static_argnums=2)(table, start, 64)
+        got = np.asarray(sel)[np.asarray(valid)]
+        np.testing.assert_array_equal(got, want[start : start + 64])
+        assert np.all(np.asarray(sel)[~np.asarray(valid)] == 0)
+
+
+def test_many_chunks_equal_one_chunk_in_value_and_gradient():
+    mesh = js.meshes.icosphere(2)
+    size = (20, 20)
+    shader = Lambert()
+    cam = js.Camera.look_at(eye=(0.0, 0.0, 3.0))
+    prog_args = _render.render_args(shader, mesh, cam, size, None, None, (0, 0, 0, 1), 0.0,
+                                    None, None, True)  # fmt: skip
+    prog, sz, states, rest = prog_args[0], prog_args[1], prog_args[2], prog_args[3:]
+    d = _render._Draw(prog, sz, states, rest[0], rest[1], rest[2], rest[3], rest[4], rest[6],
+                      rest[7], rest[8])  # fmt: skip
+    tri_id, dep, _ = d.raster()
+    color, _ = d.shade(tri_id)
+    rast = js.Rast(tri_id, jnp.zeros(tri_id.shape + (3,)), dep)
+    tri, nbr = jnp.asarray(d.tri), jnp.asarray(rest[8])
+    behind = jnp.zeros_like(color)
+    wts = jnp.asarray(np.random.default_rng(3).random(color.shape), jnp.float32)
+
+    def f(c, pos, capacity, forward):
+        out = js.antialias(c, rast, pos, tri, nbr=nbr, capacity=capacity, behind=behind,
+                           forward=forward)  # fmt: skip
+        return jnp.sum(wts * out)
+
+    def both(capacity):
+        img = js.antialias(color, rast, d.clip, tri, nbr=nbr, capacity=capacity,
+                           behind=behind, forward="blend")  # fmt: skip
+        grads = jax.grad(f, argnums=(0, 1))(color, d.clip, capacity, "exact")
+        return img, grads
+
+    (img_1, g_1), (img_n, g_n) = jax.jit(lambda: (both(None), both(7)))()
+    n_pairs = 2 * 20 * 19 + 4 * 20
+    table = _antialias._compaction(jnp.ones((n_pairs,), bool))
+    assert int(table[2][-1]) > 7 * 3  # the small capacity does take several chunks
+    assert float(jnp.abs(img_1 - color).max()) > 0.01  # something was blended
+    np.testing.assert_allclose(img_n, img_1, atol=1e-5)  # a pixel's pairs add in another order
+    for a, b in zip(g_n, g_1, strict=True):
+        assert float(jnp.abs(b).max()) > 0
+        np.testing.assert_allclose(a, b, atol=1e-5 * float(jnp.abs(b).max()))
+
+
+def test_any_member_keeps_a_cond_under_vmap():
+    def f(x, flag):
+        return jax.lax.cond(any_member(flag), lambda: x * 2.0, lambda: x)
+
+    xs, flags = jnp.array([1.0, 2.0]), jnp.array([False, True])
+    jaxpr = str(jax.make_jaxpr(jax.vmap(f))(xs, flags))
+    assert "cond[" in jaxpr and "select_n" not in jaxpr
+    np.testing.assert_array_equal(jax.vmap(f)(xs, flags), [2.0, 4.0])  # taken for both
+    assert not bool(any_member(jnp.array([False, False])))
