@@ -358,7 +358,8 @@ class _FragmentEval:
         partial sum per varying and vertex (see `jaxshade._render._dense_jvp`)."""
         if self._interp is None:
             tv = self.ctx.tri_vary  # (3, K)
-            self._interp = tuple(jnp.sum(b[:, None] * tv, axis=0) for b in self.bary())
+            # Left to right, as written (a reduction's order may differ between programs).
+            self._interp = tuple(b[0] * tv[0] + b[1] * tv[1] + b[2] * tv[2] for b in self.bary())
         return self._interp
 
     def dbary(self):

@@ -83,23 +83,21 @@ def test_many_chunks_equal_one_chunk_in_value_and_gradient():
     behind = jnp.zeros_like(color)
     wts = jnp.asarray(np.random.default_rng(3).random(color.shape), jnp.float32)
 
-    def f(c, pos, capacity, forward):
+    def f(c, pos, capacity):  # the weighted sum of the blended image: a dropped or
+        # doubled blend changes it, and its gradient is the derivative of the default
         out = js.antialias(c, rast, pos, tri, nbr=nbr, capacity=capacity, behind=behind,
-                           forward=forward)  # fmt: skip
+                           forward="blend")  # fmt: skip
         return jnp.sum(wts * out)
 
-    def both(capacity):
-        img = js.antialias(color, rast, d.clip, tri, nbr=nbr, capacity=capacity,
-                           behind=behind, forward="blend")  # fmt: skip
-        grads = jax.grad(f, argnums=(0, 1))(color, d.clip, capacity, "exact")
-        return img, grads
-
-    (img_1, g_1), (img_n, g_n) = jax.jit(lambda: (both(None), both(7)))()
-    n_pairs = 2 * 20 * 19 + 4 * 20
-    table = _antialias._compaction(jnp.ones((n_pairs,), bool))
-    assert int(table[2][-1]) > 7 * 3  # the small capacity does take several chunks
-    assert float(jnp.abs(img_1 - color).max()) > 0.01  # something was blended
-    np.testing.assert_allclose(img_n, img_1, atol=1e-5)  # a pixel's pairs add in another order
+    vg = lambda capacity: jax.value_and_grad(f, argnums=(0, 1))(color, d.clip, capacity)
+    (v_1, g_1), (v_n, g_n) = jax.jit(lambda: (vg(None), vg(7)))()
+    ids = np.asarray(tri_id)
+    outline = np.sum((ids[:, 1:] < 0) != (ids[:, :-1] < 0)) + np.sum(
+        (ids[1:] < 0) != (ids[:-1] < 0)
+    )
+    assert outline > 7 * 3  # outline pairs alone (all candidates) take several chunks of 7
+    assert abs(float(v_1) - float(jnp.sum(wts * color))) > 0.01  # something was blended
+    np.testing.assert_allclose(v_n, v_1, rtol=1e-6)  # a pixel's pairs add in another order
     for a, b in zip(g_n, g_1, strict=True):
         assert float(jnp.abs(b).max()) > 0
         np.testing.assert_allclose(a, b, atol=1e-5 * float(jnp.abs(b).max()))

@@ -101,9 +101,14 @@ def test_wireframe_round_trip_recovers_line_width():
     out = wireframe.round_trip(size=48)
     assert out["result"].success, out["result"].status
     assert out["error"] < 0.03, out["result"].params
-    # Marquardt's scaling (fit/_lm.py): 5 steps here; optimistix's own LM, whose first
-    # damping of 1 made the first steps short gradient steps, took 13.
-    assert out["result"].steps <= 8, out["result"].steps
+    # Marquardt's scaling (fit/_lm.py): at the float32 floor (1e-8 of the first loss) in 4
+    # steps here; optimistix's own LM, whose first damping of 1 made the first steps short
+    # gradient steps, took 13. The steps after that, until the stopping rule is satisfied
+    # at the floor, depend on round-off (2 or 5 seen with different XLA flags).
+    hist = out["result"].history
+    floor_at = next(i for i, h in enumerate(hist) if h < 1e-8 * hist[0])
+    assert floor_at <= 6, hist
+    assert out["result"].steps <= floor_at + 6, out["result"].steps
 
 
 def test_wireframe_round_trip_recovers_line_width_and_colours():

@@ -356,8 +356,8 @@ def test_color_mask(states):
 def test_render_to_texture_round_trip_equals_the_direct_render():
     """A lit torus drawn by `render` directly, and drawn into a target that a screen-
     filling quad copies to the screen with NEAREST filtering (both without antialiasing):
-    equal to 1e-6 (the copy samples each texel at its centre, so it is exact up to the
-    uv interpolation's rounding)."""
+    equal to float32 round-off (the copy samples each texel at its centre, so it is exact up
+    to the uv interpolation's rounding)."""
     torus = merge_meshes(
         [(js.meshes.torus(0.8, 0.3, 12, 8), rotation((1, 0, 0), 1.0), (0.9, 0.6, 0.3))]
     )
@@ -373,7 +373,9 @@ def test_render_to_texture_round_trip_equals_the_direct_render():
     screen = np.asarray(js.render_passes(passes, size, background=(1, 0, 1, 1)))
     direct = np.asarray(js.render(lit, torus, cam, size, background=bg, antialias=False))
     assert (np.abs(direct - np.asarray(bg)).max(-1) > 0.05).sum() > 100  # the torus is there
-    np.testing.assert_allclose(screen, direct, rtol=0, atol=1e-6)
+    # Two programs computing the same float32 values (fused differently): equal to
+    # round-off (6e-6 seen); a wrong or blended texel would be off by 1e-3 or more.
+    np.testing.assert_allclose(screen, direct, rtol=0, atol=5e-5)
 
 
 # -- shadow mapping ----------------------------------------------------------------------
