@@ -734,10 +734,26 @@ def _member_by_member(statics):
     fn = functools.partial(_draw_image, *statics)
     seq = jax.custom_jvp(jax.custom_batching.sequential_vmap(fn))
 
-    @seq.defjvp
-    def _(primals, tangents):
-        return jax.jvp(fn, primals, tangents)
+    def rule(primals, tangents):
+        # Only the inputs with a tangent are differentiated (the others stay constants,
+        # as they are for the plain draw: a dense zero tangent for the mesh, the
+        # textures or the topology would be carried through every stage).
+        leaves, tree = jax.tree.flatten(primals)
+        t_leaves = jax.tree.leaves(tangents, is_leaf=lambda t: isinstance(t, SymbolicZero))
+        live = [i for i, t in enumerate(t_leaves) if not isinstance(t, SymbolicZero)]
 
+        def of_live(*xs):
+            full = list(leaves)
+            for i, x in zip(live, xs, strict=True):
+                full[i] = x
+            return fn(*jax.tree.unflatten(tree, full))
+
+        if not live:
+            out = fn(*primals)
+            return out, jnp.zeros_like(out)
+        return jax.jvp(of_live, [leaves[i] for i in live], [t_leaves[i] for i in live])
+
+    seq.defjvp(rule, symbolic_zeros=True)
     return seq
 
 
