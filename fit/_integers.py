@@ -163,8 +163,9 @@ def _retry_integers(sess: _Session, solved, tf, ints, bnds, sizes):
     values `_retry_values` gives (up to `RETRIES`), each frozen and the continuous
     values solved again from the solved ones through the pyramid `sizes` (coarse levels
     let them move far); the solution of least full-size loss is kept (the first one at
-    the floor ends the retries), then every integer is scanned again at it and, if that
-    moves one, solved once more. When none reaches the floor, the kept solve's status
+    the floor ends the retries) and, still above the floor, solved once more at full
+    size from there; then every integer is scanned again at it and, if that moves one,
+    solved once more. When none reaches the floor, the kept solve's status
     lists the values tried. Returns (z, tf, solved)."""
     best_loss, best = _full_loss(sess, solved, tf), (solved.z, tf, solved)
     slices = sess.packing.slices()
@@ -186,6 +187,14 @@ def _retry_integers(sess: _Session, solved, tf, ints, bnds, sizes):
         if best_loss <= sess.floor:
             break
     z, tf, solved = best
+    if best_loss > sess.floor and tried:
+        # One more solve at full size from the best retry, with the damping reset: near
+        # the answer the exact image's loss moves in pixel flips, and a solver that
+        # stalled there (the right band count, thickness 0.2% off, 1.3x the floor) can
+        # take the step again from fresh damping (it then reached a loss of 0).
+        again = sess.solve(z, tf, [sess.full], "polishing, ")
+        if again.ok and _full_loss(sess, again, tf) < best_loss:
+            z, solved, best_loss = again.z, again, _full_loss(sess, again, tf)
     tf2 = _freeze_integers(sess, z, tf, ints, bnds)
     if not np.array_equal(np.asarray(tf2.value), np.asarray(tf.value)):
         again = sess.solve(z, tf2, [sess.full], "after an integer rescan, ")
