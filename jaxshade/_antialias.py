@@ -25,6 +25,7 @@ instead of half its colour difference.
 from __future__ import annotations
 
 import functools
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -33,6 +34,13 @@ from jaxtyping import Array, Float, Int
 
 from ._members import any_member
 from ._raster import SUBPIXEL, Rast, pixel_ndc
+
+
+def edge_line(xj, yj, wj, xk, yk, wk) -> tuple[Any, Any, Any]:
+    """(a, b, c): the homogeneous line through clip vertices j and k (their x, y, w, any
+    matching shapes), e(p) = a x + b y + c at NDC point (x, y); the same products in the
+    same order wherever a line is formed, so every copy of an edge's t agrees bit for bit."""
+    return yj * wk - wj * yk, wj * xk - xj * wk, xj * yk - yj * xk
 
 
 def edge_table(pos: jax.Array, tri: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -48,8 +56,7 @@ def edge_table(pos: jax.Array, tri: jax.Array) -> tuple[jax.Array, jax.Array]:
     rows = []
     for i in range(3):
         j, k = (i + 1) % 3, (i + 2) % 3
-        rows.append(jnp.stack([y[j] * w[k] - w[j] * y[k], w[j] * x[k] - x[j] * w[k],
-                               x[j] * y[k] - y[j] * x[k]]))  # fmt: skip
+        rows.append(jnp.stack(edge_line(x[j], y[j], w[j], x[k], y[k], w[k])))
     lines = jnp.stack(rows)  # (3 edges, 3 coefs, T)
     det = x[0] * lines[0, 0] + y[0] * lines[0, 1] + w[0] * lines[0, 2]
     lines = lines * jnp.where(det >= 0, 1.0, -1.0)
@@ -103,13 +110,11 @@ def _edge_exit(pos, tri, t_id, edge, pf, po):
     """Fraction t (N,) of the way from pf to po (2, N) NDC at which the segment crosses
     the line of edge `edge` (N,) int32 (opposite that vertex) of triangles `t_id` (N,):
     e(pf) / (e(pf) - e(po)), differentiable in `pos` (V, 4). The line's orientation and
-    scale cancel, so it is the walk's t bit for bit (the same products, in the same order,
-    as `edge_table`)."""
+    scale cancel, so it is the walk's t bit for bit (`edge_line`, as `edge_table`)."""
     rows = tri[t_id]  # (N, 3)
     vj = pos[jnp.take_along_axis(rows, ((edge + 1) % 3)[:, None], 1)[:, 0]]  # (N, 4)
     vk = pos[jnp.take_along_axis(rows, ((edge + 2) % 3)[:, None], 1)[:, 0]]
-    xj, yj, wj, xk, yk, wk = vj[:, 0], vj[:, 1], vj[:, 3], vk[:, 0], vk[:, 1], vk[:, 3]
-    a, b, c = yj * wk - wj * yk, wj * xk - xj * wk, xj * yk - yj * xk
+    a, b, c = edge_line(vj[:, 0], vj[:, 1], vj[:, 3], vk[:, 0], vk[:, 1], vk[:, 3])
     e_f = a * pf[0] + b * pf[1] + c
     e_o = a * po[0] + b * po[1] + c
     return e_f / jnp.where(e_f != e_o, e_f - e_o, 1.0)

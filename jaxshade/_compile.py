@@ -355,7 +355,7 @@ class _FragmentEval:
         """((K,), (K,)): every varying interpolated with the perspective-correct and with
         the window-linear barycentrics. Why all at once: the reverse pass then forms the
         varyings' cotangent (3, K) as one outer product per fragment, not one padded
-        partial sum per varying and vertex (see `jaxshade._render._dense_jvp`)."""
+        partial sum per varying and vertex (see `jaxshade._render._bary_jvp`)."""
         if self._interp is None:
             tv = self.ctx.tri_vary  # (3, K)
             # Left to right, as written (a reduction's order may differ between programs).

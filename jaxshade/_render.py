@@ -25,7 +25,7 @@ from jax.custom_derivatives import SymbolicZero
 from jaxtyping import Array, Float
 from numpy.typing import ArrayLike
 
-from ._antialias import antialias, neighbours
+from ._antialias import antialias, edge_line, neighbours
 from ._cache import ensure_default_cache
 from ._camera import Camera
 from ._compile import FragmentContext, Program, eval_fragment, eval_uniforms, eval_vertex
@@ -247,8 +247,8 @@ def _dense_jvp(f):
 
     Why: per fragment, f reads v component by component; the transpose of each read is a
     pad, and XLA's CPU loop emitter evaluates the whole chain of padded partial cotangents
-    once per output element (12 per fragment), which made the reverse pass with respect to
-    clip positions 1/3 of cel shading's gradient. Through J the cotangent of v is one
+    once per output element (12 per fragment; for the barycentrics that chain was 1/3 of
+    cel shading's gradient, see `_bary_jvp`). Through J the cotangent of v is one
     multiply and a 3- or 6-term sum per element. A zero tangent (the pixel position under
     `grad`, the geometry under the screen-derivative `jacfwd`) costs nothing.
     """
@@ -277,20 +277,26 @@ def _lines(p: jax.Array, v: jax.Array) -> list[jax.Array]:
     out = []
     for i in range(3):
         j, k = (i + 1) % 3, (i + 2) % 3
-        cx = y[j] * w[k] - w[j] * y[k]
-        cy = w[j] * x[k] - x[j] * w[k]
-        cw = x[j] * y[k] - y[j] * x[k]
-        out.append((cx, cy, cw))
+        out.append(edge_line(x[j], y[j], w[j], x[k], y[k], w[k]))
     return out
 
 
-def _persp_bary(p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array]:
-    beta = jnp.stack([c[0] * p[0] + c[1] * p[1] + c[2] for c in _lines(p, v)])
+def _bary_parts(p: jax.Array, v: jax.Array):
+    """The barycentrics and what their derivative reuses: (edge lines `_lines`, the sum
+    of the edge functions and that of b w (each 1 where 0), b (3,), bw (3,))."""
+    lines = _lines(p, v)
+    beta = jnp.stack([c[0] * p[0] + c[1] * p[1] + c[2] for c in lines])
     total = beta[0] + beta[1] + beta[2]
-    b = beta / jnp.where(total != 0, total, 1.0)
-    bw = b * v[:, 3]
-    sw = bw[0] + bw[1] + bw[2]
-    return b, bw / jnp.where(sw != 0, sw, 1.0)
+    total = jnp.where(total != 0, total, 1.0)
+    b = beta / total
+    y = b * v[:, 3]
+    sw = y[0] + y[1] + y[2]
+    sw = jnp.where(sw != 0, sw, 1.0)
+    return lines, total, sw, b, y / sw
+
+
+def _persp_bary(p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array]:
+    return _bary_parts(p, v)[3:]
 
 
 @jax.custom_jvp
@@ -319,15 +325,7 @@ def _bary_jvp(primals, tangents):
     dp, dv = tangents
     u = jnp.stack([v[:, 0], v[:, 1], v[:, 3]], axis=1)  # (3 vertices, (x, y, w))
     pt = jnp.stack([p[0], p[1], jnp.ones_like(p[0])])
-    lines = _lines(p, v)
-    beta = jnp.stack([c[0] * p[0] + c[1] * p[1] + c[2] for c in lines])
-    total = beta[0] + beta[1] + beta[2]
-    total = jnp.where(total != 0, total, 1.0)
-    b = beta / total
-    y = b * u[:, 2]
-    sw = y[0] + y[1] + y[2]
-    sw = jnp.where(sw != 0, sw, 1.0)
-    bw = y / sw
+    lines, total, sw, b, bw = _bary_parts(p, v)
     out = (b, bw)
     zero = (jnp.zeros((3,)), jnp.zeros((3,)))
     if isinstance(dv, SymbolicZero) and isinstance(dp, SymbolicZero):
