@@ -24,13 +24,12 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, Any
 
-import jax.numpy as jnp
 import numpy as np
 
 import jaxshade as js
 
 from ._registry import register
-from ._rtt import BasicShader, MultiPassEffect, merge_meshes, rotation, translation
+from ._rtt import BasicShader, MultiPassEffect, host_xp, merge_meshes, rotation, translation
 
 
 __all__ = ["Portal", "checker_ground", "portal_camera"]
@@ -55,11 +54,12 @@ def portal_camera(camera_eye, camera_target, entrance=ENTRANCE, exit_=EXIT, turn
                   aspect: float = 1.0, fov_y: float = 45.0) -> js.Camera:  # fmt: skip
     """The virtual camera: the main camera (eye, target, up +y) carried from the entrance
     to the exit (traceable in the eye and target)."""
+    xp = host_xp(camera_eye, camera_target, entrance, exit_, turn)
     r = rotation((0.0, 1.0, 0.0), turn)[:3, :3]
-    e, x = jnp.asarray(entrance, jnp.float32), jnp.asarray(exit_, jnp.float32)
-    eye = x + r @ (jnp.asarray(camera_eye, jnp.float32) - e)
-    target = x + r @ (jnp.asarray(camera_target, jnp.float32) - e)
-    return js.Camera.look_at(eye=eye, target=target, up=r @ jnp.array([0.0, 1.0, 0.0]),
+    e, x = xp.asarray(entrance, xp.float32), xp.asarray(exit_, xp.float32)
+    eye = x + r @ (xp.asarray(camera_eye, xp.float32) - e)
+    target = x + r @ (xp.asarray(camera_target, xp.float32) - e)
+    return js.Camera.look_at(eye=eye, target=target, up=r @ xp.asarray([0.0, 1.0, 0.0]),
                              fov_y=fov_y, aspect=aspect)  # fmt: skip
 
 
@@ -141,8 +141,9 @@ class Portal(MultiPassEffect):
 
     def camera_at(self, time, aspect: float = 1.0) -> js.Camera:
         """The main camera at `time`: swaying sideways (1.6 sin(0.6 t)), 6.5 units away."""
-        eye = jnp.stack([1.6 * jnp.sin(0.6 * jnp.asarray(time, jnp.float32)),
-                         jnp.float32(1.8), jnp.float32(6.8)])  # fmt: skip
+        xp = host_xp(time)
+        eye = xp.stack([1.6 * xp.sin(0.6 * xp.asarray(time, xp.float32)),
+                        xp.float32(1.8), xp.float32(6.8)]).astype(xp.float32)  # fmt: skip
         return js.Camera.look_at(eye=eye, target=(0.0, 1.0, 0.0), aspect=aspect)
 
     def default_camera(self, aspect: float = 1.0) -> js.Camera:

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.core import Tracer
 
 import jaxshade as js
 from jaxshade._ops import canonical_name
@@ -34,6 +35,7 @@ __all__ = [
     "MultiPassEffect",
     "RenderToTexture",
     "TexturedShader",
+    "host_xp",
     "merge_meshes",
     "rotation",
     "translation",
@@ -44,45 +46,68 @@ __all__ = [
 # Helpers shared by the multi-pass effects
 
 
-def rotation(axis, angle) -> jax.Array:
-    """(4, 4) rotation by `angle` radians about `axis` (column vectors; traceable)."""
-    a = jnp.asarray(axis, jnp.float32)
-    a = a / jnp.linalg.norm(a)
-    c, s = jnp.cos(angle), jnp.sin(angle)
+def host_xp(*xs):
+    """NumPy while every input is concrete, jax.numpy as soon as one is traced.
+
+    A scene's matrices and merged meshes are built eagerly before the compiled draw: in
+    jax.numpy each operation compiles a small XLA program of its own (about 60 of them,
+    1-2 s, in a new process's first portal frame), in NumPy it costs microseconds. Traced
+    inputs (an animated angle under `jit` or `vmap`, a fitted matrix) keep jax.numpy,
+    so the scene stays traceable and differentiable."""
+    leaves = jax.tree_util.tree_leaves(xs)
+    return jnp if any(isinstance(x, Tracer) for x in leaves) else np
+
+
+def _homogeneous(xp, m3, offset):
+    """(4, 4) [[m3, offset], [0 0 0 1]] from a (3, 3) block and a (3,) column."""
+    bottom = xp.asarray([[0.0, 0.0, 0.0, 1.0]], xp.float32)
+    return xp.concatenate([xp.concatenate([m3, offset[:, None]], axis=1), bottom])
+
+
+def rotation(axis, angle) -> Any:
+    """(4, 4) float32 rotation by `angle` radians about `axis` (column vectors; a NumPy
+    array for concrete inputs, traceable: `host_xp`)."""
+    xp = host_xp(axis, angle)
+    a = xp.asarray(axis, xp.float32)
+    a = a / xp.linalg.norm(a)
+    angle = xp.asarray(angle, xp.float32)
+    c, s = xp.cos(angle), xp.sin(angle)
     x, y, z = a[0], a[1], a[2]
-    r = jnp.array(
-        [
-            [c + x * x * (1 - c), x * y * (1 - c) - z * s, x * z * (1 - c) + y * s],
-            [y * x * (1 - c) + z * s, c + y * y * (1 - c), y * z * (1 - c) - x * s],
-            [z * x * (1 - c) - y * s, z * y * (1 - c) + x * s, c + z * z * (1 - c)],
-        ]
-    )
-    return jnp.eye(4).at[:3, :3].set(r)
+    r = xp.stack([
+        xp.stack([c + x * x * (1 - c), x * y * (1 - c) - z * s, x * z * (1 - c) + y * s]),
+        xp.stack([y * x * (1 - c) + z * s, c + y * y * (1 - c), y * z * (1 - c) - x * s]),
+        xp.stack([z * x * (1 - c) - y * s, z * y * (1 - c) + x * s, c + z * z * (1 - c)]),
+    ]).astype(xp.float32)  # fmt: skip
+    return _homogeneous(xp, r, xp.zeros(3, xp.float32))
 
 
-def translation(offset, scale=1.0) -> jax.Array:
-    """(4, 4) uniform scale by `scale` then translation by `offset` (column vectors)."""
-    m = jnp.eye(4) * jnp.asarray(scale, jnp.float32)
-    return m.at[3, 3].set(1.0).at[:3, 3].set(jnp.asarray(offset, jnp.float32))
+def translation(offset, scale=1.0) -> Any:
+    """(4, 4) float32 uniform scale by `scale` then translation by `offset` (column
+    vectors; NumPy for concrete inputs: `host_xp`)."""
+    xp = host_xp(offset, scale)
+    m3 = xp.eye(3, dtype=xp.float32) * xp.asarray(scale, xp.float32)
+    return _homogeneous(xp, m3, xp.asarray(offset, xp.float32).reshape(3))
 
 
 def merge_meshes(parts: Sequence[tuple[js.Mesh, Any, Sequence[float] | None]]) -> js.Mesh:
     """One mesh from `parts` = [(mesh, (4, 4) local-to-world matrix or None, rgb)].
 
-    Positions and normals are transformed (JAX arrays, so a traced matrix animates the
-    part), each part gets the constant vertex colour `rgb` (component RGB; None keeps
-    the mesh's own colours) and keeps its uvs (zeros where it has none). One mesh means
-    one draw per pass for the whole scene.
+    Positions and normals are transformed (in NumPy while everything is concrete; in JAX
+    as soon as a matrix or mesh is traced, so a traced matrix animates the part), each
+    part gets the constant vertex colour `rgb` (component RGB; None keeps the mesh's own
+    colours) and keeps its uvs (zeros where it has none). One mesh means one draw per
+    pass for the whole scene.
     """
     pos, nrm, uvs, rgb, tri = [], [], [], [], []
     base = 0
     for mesh, matrix, color in parts:
-        m = jnp.eye(4) if matrix is None else jnp.asarray(matrix, jnp.float32)
-        p = jnp.asarray(mesh.positions, jnp.float32)
-        pos.append(p @ m[:3, :3].T + m[:3, 3])
         n = mesh.normals if mesh.normals is not None else mesh.with_normals().normals
-        n = jnp.asarray(n, jnp.float32) @ jnp.linalg.inv(m[:3, :3])
-        nrm.append(n / jnp.linalg.norm(n, axis=1, keepdims=True))
+        xp = host_xp(matrix, mesh.positions, n)
+        m = xp.eye(4, dtype=xp.float32) if matrix is None else xp.asarray(matrix, xp.float32)
+        p = xp.asarray(mesh.positions, xp.float32)
+        pos.append(p @ m[:3, :3].T + m[:3, 3])
+        n = xp.asarray(n, xp.float32) @ xp.linalg.inv(m[:3, :3])
+        nrm.append((n / xp.linalg.norm(n, axis=1, keepdims=True)).astype(xp.float32))
         v = mesh.num_vertices
         uvs.append(np.zeros((v, 2), np.float32) if mesh.uvs is None else np.asarray(mesh.uvs))
         if color is None:
@@ -91,8 +116,9 @@ def merge_meshes(parts: Sequence[tuple[js.Mesh, Any, Sequence[float] | None]]) -
             rgb.append(np.tile(np.asarray(color, np.float32)[:3], (v, 1)))
         tri.append(np.asarray(mesh.triangles) + base)
         base += v
+    xp = host_xp(pos, nrm)
     return js.Mesh(
-        jnp.concatenate(pos), np.concatenate(tri), normals=jnp.concatenate(nrm),
+        xp.concatenate(pos), np.concatenate(tri), normals=xp.concatenate(nrm),
         uvs=np.concatenate(uvs), colors=np.concatenate(rgb),
     )  # fmt: skip
 

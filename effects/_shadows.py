@@ -64,12 +64,10 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, Any
 
-import jax.numpy as jnp
-
 import jaxshade as js
 
 from ._registry import register
-from ._rtt import MultiPassEffect, merge_meshes, rotation
+from ._rtt import MultiPassEffect, host_xp, merge_meshes, rotation, translation
 
 
 __all__ = ["QUALITIES", "ShadowDepthShader", "ShadowMapping", "light_basis", "pcf_offsets"]
@@ -99,33 +97,38 @@ def pcf_offsets(quality: str) -> list[tuple[int, int]]:
 
 
 def light_basis(direction):
-    """(f, s, u) unit vectors (jnp) of the light's view: f = normalize(direction), s =
-    normalize(f x up), u = s x f, with up as in the module docstring."""
-    f = jnp.asarray(direction, jnp.float32)
-    f = f / jnp.linalg.norm(f)
-    up = jnp.where(jnp.abs(f[1]) > _VERTICAL, jnp.array([1.0, 0.0, 0.0]),
-                   jnp.array([0.0, 1.0, 0.0]))  # fmt: skip
-    s = jnp.cross(f, up)
-    s = s / jnp.linalg.norm(s)
-    return f, s, jnp.cross(s, f)
+    """(f, s, u) unit vectors of the light's view (NumPy for a concrete direction:
+    `host_xp`): f = normalize(direction), s = normalize(f x up), u = s x f, with up as in
+    the module docstring."""
+    xp = host_xp(direction)
+    f = xp.asarray(direction, xp.float32)
+    f = f / xp.linalg.norm(f)
+    s = xp.cross(f, _light_up(xp, f))
+    s = s / xp.linalg.norm(s)
+    return f, s, xp.cross(s, f)
+
+
+def _light_up(xp, f):
+    return xp.where(xp.abs(f[1]) > _VERTICAL, xp.asarray([1.0, 0.0, 0.0], xp.float32),
+                    xp.asarray([0.0, 1.0, 0.0], xp.float32))  # fmt: skip
 
 
 def spun_direction(direction, spin, time):
-    """``direction`` turned about +y by ``spin * time`` radians (jnp; the shader's
-    `ShadowMapping.light_direction`)."""
-    d = jnp.asarray(direction, jnp.float32)
-    angle = jnp.asarray(spin, jnp.float32) * jnp.asarray(time, jnp.float32)
-    c, s = jnp.cos(angle), jnp.sin(angle)
-    return jnp.stack([c * d[0] + s * d[2], d[1], c * d[2] - s * d[0]])
+    """``direction`` turned about +y by ``spin * time`` radians (the shader's
+    `ShadowMapping.light_direction`; NumPy for concrete inputs: `host_xp`)."""
+    xp = host_xp(direction, spin, time)
+    d = xp.asarray(direction, xp.float32)
+    angle = xp.asarray(spin, xp.float32) * xp.asarray(time, xp.float32)
+    c, s = xp.cos(angle), xp.sin(angle)
+    return xp.stack([c * d[0] + s * d[2], d[1], c * d[2] - s * d[0]]).astype(xp.float32)
 
 
 def light_camera(direction, width: Any = 20.0, max_z: Any = 1000.0) -> js.Camera:
     """The directional light's orthographic camera (traceable in all arguments)."""
+    xp = host_xp(direction, width, max_z)
     f, _, _ = light_basis(direction)
-    up = jnp.where(jnp.abs(f[1]) > _VERTICAL, jnp.array([1.0, 0.0, 0.0]),
-                   jnp.array([0.0, 1.0, 0.0]))  # fmt: skip
-    far: Any = jnp.asarray(max_z, jnp.float32)
-    return js.Camera.orthographic(eye=-f * far / 2, target=(0.0, 0.0, 0.0), up=up,
+    far: Any = xp.asarray(max_z, xp.float32)
+    return js.Camera.orthographic(eye=-f * far / 2, target=(0.0, 0.0, 0.0), up=_light_up(xp, f),
                                   width=width, aspect=1.0, near=0.0, far=far)  # fmt: skip
 
 
@@ -265,7 +268,7 @@ class ShadowMapping(MultiPassEffect):
         k = self.TEAPOT_SCALE
         lift = -k * float(tea.positions[:, 1].min())  # the bottom on y = 0
         turn = rotation((0.0, 1.0, 0.0), 0.5)
-        teapot = jnp.diag(jnp.array([k, k, k, 1.0])).at[1, 3].set(lift) @ turn
+        teapot = translation((0.0, lift, 0.0), k) @ turn
         ground = rotation((1.0, 0.0, 0.0), -math.pi / 2)
         return merge_meshes([
             (tea, teapot, (0.95, 0.55, 0.25)),

@@ -173,7 +173,9 @@ def _as_texture(depth: jax.Array) -> jax.Array:
 
 def _passes_impl(statics, size, dyn, bg, time):
     w_img, h_img = size
-    screen = (jnp.broadcast_to(bg, (h_img, w_img, 4)), jnp.ones((h_img, w_img), jnp.float32))
+    # A depth of None is a cleared buffer (`draw_into`: the first draw into it needs no
+    # depth gather per fragment test).
+    screen = (jnp.broadcast_to(bg, (h_img, w_img, 4)), None)
     targets: dict[str, tuple[jax.Array, jax.Array]] = {}
     for (prog, tsize, st, target, src), (params, attrs, tri, cam, tex, xf, clear, nbr) in zip(
         statics, dyn, strict=True
@@ -190,8 +192,7 @@ def _passes_impl(statics, size, dyn, bg, time):
             color, depth = targets[target]
         else:
             tw, th = tsize
-            color = jnp.broadcast_to(clear, (th, tw, 4))
-            depth = jnp.ones((th, tw), jnp.float32)
+            color, depth = jnp.broadcast_to(clear, (th, tw, 4)), None
         d = _Draw(prog, tsize, st, params, attrs, tri, cam, tex, time, xf, nbr)
         out = draw_into(d, color, depth)
         if target is None:

@@ -477,8 +477,8 @@ def _bin(pos, tri, size, culling, depth_test, tile, grid=False):
         valid = valid & (det < 0)
     if depth_test == "never":
         valid = valid & False
-    # Clipping and the second pieces only when a drawn triangle reaches behind the near
-    # plane (clip space z < -w): most frames have none, and skip both (2x faster set-up).
+    # Near-plane clipping only when a drawn triangle reaches behind the near plane (clip
+    # space z < -w): most frames have none.
     cut = jnp.any(valid & jnp.any(v[..., 2] + v[..., 3] < 0, axis=1))
     tri_index = jnp.arange(n_tri, dtype=jnp.int32)
     unclipped = lambda: (
@@ -486,16 +486,16 @@ def _bin(pos, tri, size, culling, depth_test, tile, grid=False):
     )  # piece 1 is the triangle itself; no piece 2  # fmt: skip
     pieces, ok = jax.lax.cond(cut, lambda: _clip_near(v, tri), unclipped)  # (2, T, 3, 4)
 
-    def tables(args):  # one copy of the set-up in the program, run for piece 2 if needed
-        p, o, needed = args
-        full = lambda: _setup(p, o & valid, tri_index, size, tile, grid)
-        none = lambda: jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(full))
-        return jax.lax.cond(needed, full, none)
-
-    tabs = jax.lax.map(tables, (pieces, ok, jnp.stack([jnp.bool_(True), cut])))
-    if grid:  # interleaved: (2, T, ...) -> (T, 2, ...)
-        tabs = [jnp.swapaxes(x, 0, 1) for x in tabs]
-    ftab, itab, ntiles = (x.reshape((2 * n_tri,) + x.shape[2:]) for x in tabs)
+    # One set-up over all 2T pieces (a second piece that does not exist has ok False and
+    # no tiles): a `lax.map` over the two halves with a `lax.cond` skipping the second
+    # ran 2.7x slower at 80k triangles (24.9 -> 9.1 ms), and two copies of the set-up
+    # compile slower (+0.3 s) for no gain over this.
+    tabs = _setup(pieces.reshape((2 * n_tri, 3, 4)), (ok & valid).reshape(-1),
+                  jnp.tile(tri_index, 2), size, tile, grid)  # fmt: skip
+    if grid:  # interleaved: pieces t and T + t -> 2t and 2t + 1
+        tabs = [jnp.swapaxes(x.reshape((2, n_tri) + x.shape[1:]), 0, 1).reshape(x.shape)
+                for x in tabs]  # fmt: skip
+    ftab, itab, ntiles = tabs
     ends = jnp.cumsum(ntiles)
     return ftab, itab, ends - ntiles, ends
 

@@ -230,3 +230,44 @@ def test_animate_particles_equals_frame_by_frame_renders():
         want = np.asarray(fx.render_scene(SIZE, mesh=mesh, time=t))
         np.testing.assert_allclose(frames[i], want, atol=1e-5)
     assert np.abs(frames[0] - frames[2]).max() > 1e-2  # the explosion moves
+
+
+def test_scene_helpers_run_in_numpy_when_concrete_and_trace_when_not():
+    """The multi-pass scenes' matrices and merged meshes are NumPy for concrete inputs
+    (each jax.numpy op would compile an XLA program of its own before the first frame)
+    and traceable otherwise, with the same values."""
+    import jax
+    from jaxshade.effects._rtt import merge_meshes, rotation, translation
+    from jaxshade.effects._shadows import light_camera, spun_direction
+
+    axis, angle = np.array([0.3, 1.0, 0.2]), 0.7
+    r = rotation(axis, angle)
+    assert isinstance(r, np.ndarray) and r.dtype == np.float32 and r.shape == (4, 4)
+    np.testing.assert_allclose(r[:3, :3] @ r[:3, :3].T, np.eye(3), atol=1e-6)
+    np.testing.assert_allclose(r[:3, :3] @ axis, axis, atol=1e-6)  # the axis is fixed
+    about_y = rotation((0.0, 2.0, 0.0), angle)[:3, :3]  # x -> (cos, 0, -sin), right-handed
+    np.testing.assert_allclose(about_y @ [1.0, 0.0, 0.0], [math.cos(angle), 0.0,
+                               -math.sin(angle)], atol=1e-6)  # fmt: skip
+    m = translation((1.0, -2.0, 0.5), 3.0) @ r
+    p = np.array([0.2, 0.4, -0.1], np.float32)
+    np.testing.assert_allclose((m @ np.append(p, 1.0))[:3], 3.0 * r[:3, :3] @ p + [1, -2, 0.5],
+                               rtol=1e-6)  # fmt: skip
+    cube = js.meshes.cube(1.0)
+    merged = merge_meshes([(cube, m, (1.0, 0.0, 0.0))])
+    assert isinstance(merged.positions, np.ndarray) and isinstance(merged.normals, np.ndarray)
+
+    def traced(a):
+        mesh = merge_meshes([(cube, translation((1.0, -2.0, 0.5), 3.0) @ rotation(axis, a),
+                              (1.0, 0.0, 0.0))])  # fmt: skip
+        return mesh.positions, mesh.normals, spun_direction((1.0, 0.5, 0.0), 2.0, a)
+
+    pos, nrm, light = jax.jit(traced)(angle)
+    np.testing.assert_allclose(pos, merged.positions, atol=1e-5)
+    np.testing.assert_allclose(nrm, merged.normals, atol=1e-5)
+    concrete = spun_direction((1.0, 0.5, 0.0), 2.0, angle)
+    assert isinstance(concrete, np.ndarray)
+    np.testing.assert_allclose(light, concrete, atol=1e-6)
+    cam = light_camera(concrete)
+    assert isinstance(cam.eye, jax.Array)  # a Camera holds JAX arrays either way
+    np.testing.assert_allclose(jax.jit(lambda d: light_camera(d).eye)(concrete), cam.eye,
+                               atol=1e-4)  # fmt: skip
