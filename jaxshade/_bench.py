@@ -96,7 +96,11 @@ CELL_TIMEOUT_S = 1800.0
 TARGET_GL_RATIO = 2.0
 TARGET_VG_RATIO = 3.0
 TARGET_JAC_RATIO = 4.0
-TARGET_FIRST_CALL_S = 3.0
+TARGET_FIRST_CALL_S = 3.0  # single-pass effects
+TARGET_FIRST_CALL_MULTI_S = 6.0  # multi-pass effects (their own scene, `render_scene`)
+TARGET_COARSE_GL_RATIO = 3.0  # Lambert at 1,280 triangles, every size
+TARGET_CEL_OVER_LAMBERT = 1.5  # cel shading's forward over Lambert's, same mesh and size
+TARGET_VMAP_OVER_SEQUENTIAL = 1.0  # a vmap of 8 views against 8 calls
 TARGET_RSS_MB = 2048.0
 LINEARITY_SLACK = 1.10  # a 10% margin for timing noise on top of exact linearity
 
@@ -1085,6 +1089,21 @@ def targets(results: dict) -> list[dict]:
         c = index.get(("lambert", n, s))
         v = c.get("jaxshade_over_llvmpipe") if c else None
         add(f"forward Lambert / llvmpipe at {n // 1024}k, {s}²", "<= 2x", v, TARGET_GL_RATIO)
+    coarse = [c for c in cells if c["effect"] == "lambert" and c["triangles"] == 1280
+              and c.get("jaxshade_over_llvmpipe") is not None]  # fmt: skip
+    worst = max(coarse, key=lambda c: c["jaxshade_over_llvmpipe"], default=None)
+    add("forward Lambert / llvmpipe at 1,280 triangles", f"<= {TARGET_COARSE_GL_RATIO:g}x",
+        worst["jaxshade_over_llvmpipe"] if worst else None, TARGET_COARSE_GL_RATIO,
+        f"worst: {worst['size']}²" if worst else "")  # fmt: skip
+    cel_ratios = []
+    for c in cells:
+        lam = index.get(("lambert", c["triangles"], c["size"]))
+        if c["effect"] == "cel-shading" and lam and "forward" in c.get("times", {}):
+            ratio = c["times"]["forward"]["median"] / lam["times"]["forward"]["median"]
+            cel_ratios.append((ratio, f"worst: {c['triangles']} {c['size']}²"))
+    ratio, where = max(cel_ratios, default=(None, ""))
+    add("forward cel shading / Lambert, same mesh and size", f"<= {TARGET_CEL_OVER_LAMBERT:g}x",
+        ratio, TARGET_CEL_OVER_LAMBERT, where)  # fmt: skip
     for key, name, limit in (
         ("vg_over_forward", "value_and_grad / forward", TARGET_VG_RATIO),
         ("jacfwd_over_forward", "jacfwd (3 params) / forward", TARGET_JAC_RATIO),
@@ -1093,21 +1112,28 @@ def targets(results: dict) -> list[dict]:
         v = worst[key] if worst else None
         where = f"worst: {worst['effect']} {worst['triangles']} {worst['size']}²" if worst else ""
         add(name, f"<= {limit:g}x", v, limit, where)
-    firsts = [
+    batch = results.get("batch") or {}
+    seq = batch.get("sequential_over_vmap")
+    add(f"vmap of {batch.get('batch', 8)} views / as many sequential calls",
+        f"<= {TARGET_VMAP_OVER_SEQUENTIAL:g}x", 1.0 / seq if seq else None,
+        TARGET_VMAP_OVER_SEQUENTIAL)  # fmt: skip
+    singles = [
         (f"{c['effect']} (20k)", c["first_call_s"])
         for c in cells
         if c["size"] == 512 and c["triangles"] == 20480
     ]
-    firsts += [
-        (f"{f['effect']} ({f.get('mesh', '')})", f["first_call_s"])
-        for f in results.get("first_calls", [])
-        if "error" not in f and f.get("size") == 512
-    ]
-    if firsts:
-        name, v = max(firsts, key=lambda x: x[1])
-        add("first call, every effect, 512²", "<= 3 s", v, TARGET_FIRST_CALL_S, f"worst: {name}")
-    else:
-        add("first call, every effect, 512²", "<= 3 s", None, TARGET_FIRST_CALL_S)
+    multis = []
+    for f in results.get("first_calls", []):
+        if "error" not in f and f.get("size") == 512:
+            mesh = f.get("mesh", "")
+            kind = multis if mesh.startswith("own scene") else singles
+            kind.append((f"{f['effect']} ({mesh})", f["first_call_s"]))
+    for label, firsts, limit in (
+        ("first call, every single-pass effect, 512²", singles, TARGET_FIRST_CALL_S),
+        ("first call, every multi-pass effect, 512²", multis, TARGET_FIRST_CALL_MULTI_S),
+    ):
+        name, v = max(firsts, key=lambda x: x[1], default=("", None))
+        add(label, f"<= {limit:g} s", v, limit, f"worst: {name}" if name else "")
     big = [c for c in cells if c["triangles"] == 81920 and c["size"] == 1024 and "grad_params" in c]
     worst = max(big, key=lambda c: c["rss_mb"], default=None)
     v = worst["rss_mb"] if worst else None

@@ -42,7 +42,7 @@ from ._raster import (
     check_size,
     depth_at,
     next_after,
-    pixel_ndc,
+    pixel_ndc_at,
     raster_keys,
 )
 from ._shader import program_of as _program  # a shader's own errors pass unchanged
@@ -448,23 +448,27 @@ class _Draw:
         w_img, h_img = self.size
         covered = (tri_id >= 0).reshape(-1)
         t = jnp.where(covered, tri_id.reshape(-1), 0)
-        p = pixel_ndc(self.size).reshape(-1, 2)
         n, c = t.shape[0], SHADE_CHUNK
         if n > c:  # in chunks of pixels: see SHADE_CHUNK
             m = -(-n // c)
             tp = jnp.concatenate([t, jnp.zeros((m * c - n,), t.dtype)]).reshape(m, c)
-            pp = jnp.concatenate([p, jnp.zeros((m * c - n, 2), p.dtype)]).reshape(m, c, 2)
             cp = jnp.concatenate([covered, jnp.zeros((m * c - n,), bool)]).reshape(m, c)
 
             def chunk(a):
+                k, tk, ck = a
                 empty = lambda: (jnp.zeros((c, 4)), jnp.zeros((c,)))
+                # Pixel centres from the chunk's indices, not sliced from an (H*W, 2)
+                # table (80k triangles at 1024²: 6 ms to build and stack that table).
+                p = pixel_ndc_at(k * c + jnp.arange(c, dtype=jnp.int32), self.size)
                 # Skipped unless some batch member covers the chunk (jaxshade._members).
-                shade = lambda: self.shade_at(a[0], a[1])
-                return jax.lax.cond(any_member(a[2]), shade, empty)
+                shade = lambda: self.shade_at(tk, p)
+                return jax.lax.cond(any_member(ck), shade, empty)
 
-            rgba, alive = jax.lax.map(jax.checkpoint(chunk), (tp, pp, cp))
+            ks = jnp.arange(m, dtype=jnp.int32)
+            rgba, alive = jax.lax.map(jax.checkpoint(chunk), (ks, tp, cp))
             rgba, alive = rgba.reshape(-1, 4)[:n], alive.reshape(-1)[:n]
         else:
+            p = pixel_ndc_at(jnp.arange(n, dtype=jnp.int32), self.size)
             rgba, alive = self.shade_at(t, p)
         rgba = jnp.where(covered[:, None], rgba, 0.0).reshape(h_img, w_img, 4)
         alive = jnp.where(covered, alive, 0.0).reshape(h_img, w_img)
@@ -563,7 +567,6 @@ def _composite_tiles(d: _Draw, color, depth):
     if tri.shape[0] == 0:
         return color
     flat = color.reshape(-1, 4)
-    centres = pixel_ndc(d.size).reshape(-1, 2)
     clip = jax.lax.stop_gradient(d.clip)
     ftab, itab, starts, ends = _bin(clip, tri, d.size, st.culling, st.depth_test, TILE, grid=True)
     mode = _Mode("none", "first", st.depth_test, jnp.concatenate([depth.reshape(-1), jnp.ones(1)]))
@@ -586,7 +589,8 @@ def _composite_tiles(d: _Draw, color, depth):
         py = (tile_id // ntx)[:, None] * TILE + off // TILE
         in_window = (px < w_img) & (py < h_img) & (tile_id < n_tiles)[:, None]
         pix = jnp.where(in_window, py * w_img + px, n_pix)  # the tile's pixels, all
-        ndc = centres[jnp.minimum(pix, n_pix - 1)].reshape(-1, 2)  # outside: never covered
+        # Outside the window: never covered (any centre will do).
+        ndc = pixel_ndc_at(jnp.minimum(pix, n_pix - 1).reshape(-1), d.size)
         rgba, alive = _shade_covered(d, jnp.repeat(t, TILE * TILE), ndc, inside.reshape(-1))
         rgba = rgba.reshape(_CHUNK, TILE * TILE, 4)
         alive = jnp.where(inside, alive.reshape(_CHUNK, TILE * TILE), 0.0)[..., None]

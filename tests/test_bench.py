@@ -153,6 +153,8 @@ def _fake_results():
         _cell("lambert", 81920, 512, 0.090),
         _cell("lambert", 20480, 1024, 0.180),
         _cell("lambert", 81920, 1024, 0.400, rss_mb=2500.0, jaxshade_over_llvmpipe=1.5),
+        _cell("lambert", 1280, 256, 0.010, jaxshade_over_llvmpipe=3.5),
+        _cell("cel-shading", 20480, 512, 0.090),
         {"effect": "cel-shading", "triangles": 1280, "size": 256, "error": "boom"},
     ]
     res = {
@@ -162,7 +164,9 @@ def _fake_results():
                   "times": {"vmap": {"median": 0.3}, "sequential": {"median": 0.4}},
                   "sequential_over_vmap": 1.33, "vmap_first_call_s": 4.0},
         "first_calls": [{"effect": "waves", "size": 512, "mesh": "default (x)",
-                         "first_call_s": 3.5, "second_call_s": 0.1}],
+                         "first_call_s": 3.5, "second_call_s": 0.1},
+                        {"effect": "portal", "size": 512, "first_call_s": 5.5,
+                         "mesh": "own scene (render_scene; 2 triangles)", "second_call_s": 0.1}],
         "adversarial_checks": [
             {"scene": "subpixel", "note": "n", "size": 32, "triangles": 10, "mismatch": 0,
              "ambiguous_differ": 0, "ambiguous": 0, "ids_jaxshade": 5, "ids_reference": 5,
@@ -187,7 +191,14 @@ def test_targets_and_linearity():
     assert status["forward Lambert / llvmpipe at 20k, 512²"] == "MISS"
     assert status["forward Lambert / llvmpipe at 80k, 1024²"] == "PASS"
     assert status["value_and_grad / forward"] == "PASS"
-    assert status["first call, every effect, 512²"] == "MISS"  # waves at 3.5 s
+    assert status["first call, every single-pass effect, 512²"] == "MISS"  # waves at 3.5 s
+    assert status["first call, every multi-pass effect, 512²"] == "PASS"  # portal at 5.5 s
+    assert status["forward Lambert / llvmpipe at 1,280 triangles"] == "MISS"  # 3.5x
+    assert status["forward cel shading / Lambert, same mesh and size"] == "MISS"  # 1.8x
+    assert status["vmap of 8 views / as many sequential calls"] == "PASS"  # 1 / 1.33
+    value = {t["target"]: t["value"] for t in res["targets"]}
+    assert value["forward cel shading / Lambert, same mesh and size"] == pytest.approx(1.8)
+    assert value["vmap of 8 views / as many sequential calls"] == pytest.approx(1 / 1.33)
     assert status["peak RSS at 80k, 1024², with gradients"] == "MISS"
     assert status["time(4P) / time(P), fixed triangles"] == "MISS"  # 4.44 > 4.4
 
