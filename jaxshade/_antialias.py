@@ -78,15 +78,19 @@ def neighbours(tri) -> np.ndarray | jax.Array:
     if xp is np:
         order = np.lexsort((hi, lo))
         lo_s, hi_s, slot_s = lo[order], hi[order], slot[order]
-    else:
-        ops = (jnp.asarray(lo), jnp.asarray(hi), jnp.asarray(slot))
-        lo_s, hi_s, slot_s = jax.lax.sort(ops, num_keys=2)
-    same = (lo_s[:-1] == lo_s[1:]) & (hi_s[:-1] == hi_s[1:])
-    if xp is np:
+        same = (lo_s[:-1] == lo_s[1:]) & (hi_s[:-1] == hi_s[1:])
         partner = np.full(3 * n_tri, -1, np.int32)
         partner[slot_s[:-1][same]] = slot_s[1:][same] // 3
         partner[slot_s[1:][same]] = slot_s[:-1][same] // 3
         return partner.reshape(n_tri, 3)
+    # One uint64 key per edge, (lo << 32) | hi (injective on int32 pairs), sorted stably
+    # as `lexsort` orders them: a two-key sort takes XLA's generic comparator path (80k
+    # triangles: 72 -> 55 ms a call, min of 15 interleaved; 20k: 17 -> 13 ms).
+    with jax.enable_x64(True):
+        hi32 = jnp.asarray(hi).astype(jnp.uint32).astype(jnp.uint64)
+        key = (jnp.asarray(lo).astype(jnp.uint64) << jnp.uint64(32)) | hi32
+        key_s, slot_s = jax.lax.sort((key, jnp.asarray(slot)), num_keys=1, is_stable=True)
+        same = key_s[:-1] == key_s[1:]
     partner = jnp.full((3 * n_tri,), -1, jnp.int32)
     partner = partner.at[slot_s[:-1]].max(jnp.where(same, slot_s[1:] // 3, -1))
     partner = partner.at[slot_s[1:]].max(jnp.where(same, slot_s[:-1] // 3, -1))

@@ -210,11 +210,42 @@ def mesh_topology(mesh) -> Any:
     return nbr
 
 
+def inverse4(m: jax.Array) -> jax.Array:
+    """Inverse of a (4, 4) float32 matrix by cofactors (inf / NaN where it is singular).
+
+    Why not `jnp.linalg.inv`: its LU decomposition lowers to a LAPACK call whose lowering
+    (0.3 s: it loads the LAPACK bindings) and compile every first render paid, for one
+    4x4 matrix. The cofactors: 2x2 minors of rows 0-1 (s) and of rows 2-3 (c)."""
+    a = [[m[i, j] for j in range(4)] for i in range(4)]
+    s0, s1, s2 = (a[0][0] * a[1][k] - a[1][0] * a[0][k] for k in (1, 2, 3))
+    s3 = a[0][1] * a[1][2] - a[1][1] * a[0][2]
+    s4 = a[0][1] * a[1][3] - a[1][1] * a[0][3]
+    s5 = a[0][2] * a[1][3] - a[1][2] * a[0][3]
+    c5 = a[2][2] * a[3][3] - a[3][2] * a[2][3]
+    c4 = a[2][1] * a[3][3] - a[3][1] * a[2][3]
+    c3 = a[2][1] * a[3][2] - a[3][1] * a[2][2]
+    c2 = a[2][0] * a[3][3] - a[3][0] * a[2][3]
+    c1 = a[2][0] * a[3][2] - a[3][0] * a[2][2]
+    c0 = a[2][0] * a[3][1] - a[3][0] * a[2][1]
+    det = s0 * c5 - s1 * c4 + s2 * c3 + s3 * c2 - s4 * c1 + s5 * c0
+    rows = [
+        [a[1][1] * c5 - a[1][2] * c4 + a[1][3] * c3, -a[0][1] * c5 + a[0][2] * c4 - a[0][3] * c3,
+         a[3][1] * s5 - a[3][2] * s4 + a[3][3] * s3, -a[2][1] * s5 + a[2][2] * s4 - a[2][3] * s3],
+        [-a[1][0] * c5 + a[1][2] * c2 - a[1][3] * c1, a[0][0] * c5 - a[0][2] * c2 + a[0][3] * c1,
+         -a[3][0] * s5 + a[3][2] * s2 - a[3][3] * s1, a[2][0] * s5 - a[2][2] * s2 + a[2][3] * s1],
+        [a[1][0] * c4 - a[1][1] * c2 + a[1][3] * c0, -a[0][0] * c4 + a[0][1] * c2 - a[0][3] * c0,
+         a[3][0] * s4 - a[3][1] * s2 + a[3][3] * s0, -a[2][0] * s4 + a[2][1] * s2 - a[2][3] * s0],
+        [-a[1][0] * c3 + a[1][1] * c1 - a[1][2] * c0, a[0][0] * c3 - a[0][1] * c1 + a[0][2] * c0,
+         -a[3][0] * s3 + a[3][1] * s1 - a[3][2] * s0, a[2][0] * s3 - a[2][1] * s1 + a[2][2] * s0],
+    ]  # fmt: skip
+    return jnp.stack([jnp.stack(r) for r in rows]) / det
+
+
 def _builtins(cam: Camera, transform: Any, size, time) -> dict[str, jax.Array]:
     model = transform
     view = cam.view_matrix()
     proj = cam.projection_matrix()
-    inv_model = jnp.linalg.inv(model)
+    inv_model = inverse4(model)
     eye4 = jnp.concatenate([cam.eye, jnp.ones((1,))])
     # Built-in matrices use Minko's row-vector convention: the transposes.
     mats = {

@@ -112,3 +112,15 @@ def test_any_member_keeps_a_cond_under_vmap():
     assert "cond[" in jaxpr and "select_n" not in jaxpr
     np.testing.assert_array_equal(jax.vmap(f)(xs, flags), [2.0, 4.0])  # taken for both
     assert not bool(any_member(jnp.array([False, False])))
+
+
+def test_traced_topology_equals_the_numpy_one():
+    # `neighbours` of traced triangles (one sorted uint64 key per edge) against NumPy's
+    # lexsort, on a closed mesh and an open one (boundary edges: -1). (An edge of three
+    # or more triangles has no one answer.)
+    plane = np.asarray(js.meshes.plane(4, 3).triangles, np.int32)
+    for tri in (np.asarray(js.meshes.icosphere(2).triangles, np.int32), plane):
+        want = _antialias.neighbours(tri)
+        got = np.asarray(jax.jit(_antialias.neighbours)(jnp.asarray(tri)))
+        np.testing.assert_array_equal(got, want)
+    assert (_antialias.neighbours(plane) == -1).any() and (_antialias.neighbours(plane) >= 0).any()

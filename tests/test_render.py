@@ -278,3 +278,27 @@ def test_mip_level_chosen_from_screen_derivatives():
     mip = np.asarray(js.render(_Tex("nearest"), quad, CAM, **kw))[..., 0]
     assert set(np.unique(flat)) <= {0.0, 1.0}  # no mipmaps: raw texels
     np.testing.assert_allclose(mip, 0.5, atol=1e-6)  # level 2 averages the 4x4 checks
+
+
+def test_inverse4_matches_numpy_and_its_derivative_is_minus_inv_dm_inv():
+    # The built-in world_to_local_matrix (cofactors, not an LU): against NumPy's float64
+    # inverse, on posed transforms (rotation, scale, translation) and a general matrix.
+    rng = np.random.default_rng(3)
+    mats = []
+    for _ in range(8):
+        q, _r = np.linalg.qr(rng.normal(size=(3, 3)))
+        m = np.eye(4)
+        m[:3, :3] = q * rng.uniform(0.3, 3.0, size=3)
+        m[:3, 3] = rng.normal(size=3) * 5
+        mats.append(m)
+    mats.append(rng.normal(size=(4, 4)) + 4 * np.eye(4))
+    for m in mats:
+        want = np.linalg.inv(m)
+        got = np.asarray(_render.inverse4(jnp.asarray(m, jnp.float32)), np.float64)
+        np.testing.assert_allclose(got, want, atol=2e-5 * np.abs(want).max())
+    # d(M^-1) = -M^-1 dM M^-1, in one direction dM.
+    m, dm = mats[0], rng.normal(size=(4, 4))
+    _, tangent = jax.jvp(_render.inverse4, (jnp.asarray(m, jnp.float32),),
+                         (jnp.asarray(dm, jnp.float32),))  # fmt: skip
+    inv = np.linalg.inv(m)
+    np.testing.assert_allclose(np.asarray(tangent), -inv @ dm @ inv, atol=1e-4)
