@@ -30,7 +30,8 @@ What is measured (see benchmarks/README.md for how to read the output):
 
 * **Batch**: 8 cameras through one `jax.vmap` against 8 sequential `render` calls
   (512², 20,480 triangles, Lambert), interleaved.
-* **First call of every registered effect** at 512² (fresh process each).
+* **First call of every registered effect** at 512²: `FIRST_CALL_SAMPLES` fresh
+  processes each, interleaved across effects; the table and the targets take the median.
 * **Linearity**: time(2T)/time(T) at fixed resolution (per doubling, from the 16x and 4x
   steps of the table: (t2/t1) ** (log 2 / log(T2/T1))) and time(4P)/time(P) at fixed
   triangle count, from the forward column.
@@ -103,6 +104,10 @@ TARGET_CEL_OVER_LAMBERT = 1.5  # cel shading's forward over Lambert's, same mesh
 TARGET_VMAP_OVER_SEQUENTIAL = 1.0  # a vmap of 8 views against 8 calls
 TARGET_RSS_MB = 2048.0
 LINEARITY_SLACK = 1.10  # a 10% margin for timing noise on top of exact linearity
+# Fresh processes per effect for the first-call table, interleaved across effects; the
+# table and the targets take the median (one sample varied by +-30% on the 2-core
+# benchmark machine: waves read 2.37-3.17 s and the blended scenes 5.2-7.9 s, same code).
+FIRST_CALL_SAMPLES = 3
 
 
 def _repo_root() -> str:
@@ -998,9 +1003,10 @@ def plan(quick: bool, sizes: tuple[int, ...], with_cel: bool) -> list[Job]:
     if with_cel:
         from jaxshade import effects as fx
 
-        for name in fx.names():
-            if name != "cel-shading":
-                jobs.append(Job("first-call", {"effect": name, "size": bsize}, f"first {name}"))
+        for k in range(FIRST_CALL_SAMPLES):  # round-robin: load drift spreads over effects
+            for name in fx.names():
+                spec = {"effect": name, "size": bsize, "sample": k}
+                jobs.append(Job("first-call", spec, f"first {name} ({k + 1}/{FIRST_CALL_SAMPLES})"))
     asize = ADVERSARIAL_SIZE if ADVERSARIAL_SIZE in sizes else max(sizes)
     for name in ADVERSARIAL:
         spec = {"scene": name, "size": asize, "rounds": rounds}
@@ -1117,10 +1123,13 @@ def targets(results: dict) -> list[dict]:
     add(f"vmap of {batch.get('batch', 8)} views / as many sequential calls",
         f"<= {TARGET_VMAP_OVER_SEQUENTIAL:g}x", 1.0 / seq if seq else None,
         TARGET_VMAP_OVER_SEQUENTIAL)  # fmt: skip
+    # The first-call jobs' medians for the effects (cel shading among them); the table's
+    # single sample for the benchmark's own Lambert shader.
+    effects_timed = {f.get("effect") for f in results.get("first_calls", []) if "error" not in f}
     singles = [
         (f"{c['effect']} (20k)", c["first_call_s"])
         for c in cells
-        if c["size"] == 512 and c["triangles"] == 20480
+        if c["size"] == 512 and c["triangles"] == 20480 and c["effect"] not in effects_timed
     ]
     multis = []
     for f in results.get("first_calls", []):
@@ -1328,20 +1337,50 @@ ADV_HEADER = (
 )  # fmt: skip
 
 
+def merge_first_calls(samples: list[dict]) -> list[dict]:
+    """One entry per effect from the first-call jobs' samples (in effect order): the
+    medians of `first_call_s`, `second_call_s` and `optimised_frame_s`, with every
+    sample's first call in `first_call_samples`. An effect whose samples all failed
+    keeps the first error; failed samples are otherwise left out (and noted by `main`)."""
+    by_effect: dict[str, list[dict]] = {}
+    for f in samples:
+        by_effect.setdefault(f.get("effect", "?"), []).append(f)
+    out = []
+    for effect in sorted(by_effect):
+        runs = by_effect[effect]
+        ok = [f for f in runs if "error" not in f]
+        if not ok:
+            out.append(runs[0])
+            continue
+        entry = {k: v for k, v in ok[0].items() if k != "sample"}
+        for key in ("first_call_s", "second_call_s", "optimised_frame_s", "rss_mb"):
+            values = [f[key] for f in ok if f.get(key) is not None]
+            if values:
+                entry[key] = float(np.median(values))
+        entry["first_call_samples"] = [f["first_call_s"] for f in ok]
+        out.append(entry)
+    return out
+
+
 def _first_rows(results: dict) -> list[list[str]]:
     rows = []
     for f in results.get("first_calls", []):
         if "error" in f:
             rows.append([f.get("effect", "?"), "error: " + f["error"], "", "", ""])
         else:
+            first = f"{f['first_call_s']:.2f}"
+            many = f.get("first_call_samples") or []
+            if len(many) > 1:
+                first += f" ({min(many):.2f}-{max(many):.2f})"
             rows.append([
-                f["effect"], f["mesh"], f"{f['first_call_s']:.2f}", _ms(f["second_call_s"]),
+                f["effect"], f["mesh"], first, _ms(f["second_call_s"]),
                 _ms(f.get("optimised_frame_s")),
             ])  # fmt: skip
     return rows
 
 
-FIRST_HEADER = ("effect", "mesh", "first call s", "second call ms", "optimised frame ms")
+FIRST_HEADER = ("effect", "mesh", "first call s: median (range)", "second call ms",
+                "optimised frame ms")  # fmt: skip
 
 
 def _lin_rows(results: dict) -> list[list[str]]:
@@ -1444,7 +1483,8 @@ def write_markdown(results: dict, path: str) -> None:
     ]
     for title, header, rows in (
         ("Batch (jax.vmap over cameras vs sequential calls)", BATCH_HEADER, _batch_rows(results)),
-        ("First call of every effect (fresh process each)", FIRST_HEADER, _first_rows(results)),
+        (f"First call of every effect ({FIRST_CALL_SAMPLES} fresh processes each, interleaved)",
+         FIRST_HEADER, _first_rows(results)),
         ("Linearity (forward times)", LIN_HEADER, _lin_rows(results)),
         ("Targets", TARGET_HEADER, _target_rows(results)),
         ("Adversarial scenes: correctness against tests/reference.py", CHECK_HEADER,
@@ -1536,6 +1576,7 @@ def main(
         else:
             results["adversarial_times"].append({**job.spec, **res})
     bar.close()
+    results["first_calls"] = merge_first_calls(results["first_calls"])
     results["linearity"] = linearity(results)
     results["targets"] = targets(results)
     for c in _cells(results):

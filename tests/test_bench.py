@@ -203,6 +203,32 @@ def test_targets_and_linearity():
     assert status["time(4P) / time(P), fixed triangles"] == "MISS"  # 4.44 > 4.4
 
 
+def test_first_call_samples_merge_into_medians_with_their_range():
+    samples = [
+        {"effect": "waves", "size": 512, "sample": 0, "mesh": "m", "first_call_s": 3.2,
+         "second_call_s": 0.10, "optimised_frame_s": 0.05},
+        {"effect": "portal", "size": 512, "sample": 0, "error": "boom"},
+        {"effect": "waves", "size": 512, "sample": 1, "mesh": "m", "first_call_s": 2.4,
+         "second_call_s": 0.30, "optimised_frame_s": 0.04},
+        {"effect": "waves", "size": 512, "sample": 2, "mesh": "m", "first_call_s": 2.6,
+         "second_call_s": 0.20, "optimised_frame_s": 0.06},
+        {"effect": "portal", "size": 512, "sample": 1, "error": "again"},
+    ]  # fmt: skip
+    merged = {f["effect"]: f for f in _bench.merge_first_calls(samples)}
+    assert merged["waves"]["first_call_s"] == pytest.approx(2.6)
+    assert merged["waves"]["second_call_s"] == pytest.approx(0.20)
+    assert merged["waves"]["first_call_samples"] == [3.2, 2.4, 2.6]
+    assert "sample" not in merged["waves"]
+    assert merged["portal"]["error"] == "boom"  # every sample failed: the first error
+    rows = _bench._first_rows({"first_calls": list(merged.values())})
+    assert ["waves", "m", "2.60 (2.40-3.20)"] == rows[-1][:3]
+    jobs = _bench.plan(False, (512,), with_cel=True)
+    firsts = [j.spec for j in jobs if j.kind == "first-call"]
+    assert {s["sample"] for s in firsts} == set(range(_bench.FIRST_CALL_SAMPLES))
+    assert "cel-shading" in {s["effect"] for s in firsts}
+    assert firsts[0]["effect"] != firsts[1]["effect"]  # round-robin over the effects
+
+
 def test_markdown_and_text_report(tmp_path):
     res = _fake_results()
     path = tmp_path / "BENCHMARKS.md"
