@@ -1339,7 +1339,7 @@ ADV_HEADER = (
 
 def merge_first_calls(samples: list[dict]) -> list[dict]:
     """One entry per effect from the first-call jobs' samples (in effect order): the
-    medians of `first_call_s`, `second_call_s` and `optimised_frame_s`, with every
+    medians of `first_call_s`, `second_call_s`, `optimised_frame_s` and `rss_mb`, with every
     sample's first call in `first_call_samples`. An effect whose samples all failed
     keeps the first error; failed samples are otherwise left out (and noted by `main`)."""
     by_effect: dict[str, list[dict]] = {}
