@@ -30,8 +30,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.custom_derivatives import SymbolicZero
 from jaxtyping import Array, Float, Int
 
+from . import _linear
 from ._members import any_member
 from ._raster import SUBPIXEL, Rast, pixel_ndc
 
@@ -346,93 +348,168 @@ def _exact_forward(cfg, color, behind, pos, tri_id, depth, tri, nbr):
     return color
 
 
-@_exact_forward.defjvp
+@functools.partial(_exact_forward.defjvp, symbolic_zeros=True)
 def _exact_forward_jvp(cfg, primals, tangents):
     # The derivative of the blended image (the silhouette surrogate, as a step-like op's
     # is its pixel-area average): colour steps across silhouettes weighted by coverage,
-    # plus each edge's motion times the step. The blend's primal, computed alongside, is
-    # dead code under `jit`.
+    # plus each edge's motion times the step.
     color, behind, pos, tri_id, depth, tri, nbr = primals
     capacity, has_behind = cfg
+    tans = [None if isinstance(t, SymbolicZero) else t for t in tangents[:3]]
+    if all(t is None for t in tans):
+        return color, jnp.zeros_like(color)
     rast = Rast(tri_id, jnp.zeros(tri_id.shape + (3,), jnp.float32), depth)
+    b = _Blend(color, rast, pos, tri, nbr, capacity, behind if has_behind else None)
+    primal = (color, behind, pos)
+    inst = [jnp.zeros_like(x) if t is None else t for t, x in zip(tans, primal, strict=True)]
 
-    def blended(c, b, p):
-        return _blend(c, rast, p, tri, nbr, capacity, b if has_behind else None)
+    def first(c, bh, p):  # the image with chunk 0's blend (the blend's primal is dead code)
+        flat = b.flat(c, bh)
+        return flat + b.chunk(0, jnp.zeros_like(flat), flat, p)
 
-    _, dout = jax.jvp(blended, (color, behind, pos), tuple(tangents[:3]))
-    return color, dout
+    _, dout = jax.jvp(first, primal, tuple(inst))
+    if b.n_chunks > 1:
+        dflat = None if tans[0] is None and tans[1] is None else b.flat(inst[0], inst[1])
+        dout = dout + b.more_tangent(b.flat(color, behind), pos, dflat, tans[2])
+    return color, b.image(dout, color.shape)
+
+
+class _Blend:
+    """The blended forward of `antialias` (its arguments, validated), in parts: the
+    set-up on values (`__init__`), the colours with the virtual pixels outside the border
+    (`flat`), one chunk of candidate pairs (`chunk`), the chunks after the first (`more`,
+    and `more_tangent`, their derivative with its own transpose)."""
+
+    def __init__(self, color, rast, pos, tri, nbr, capacity, behind):
+        h, w = rast.tri_id.shape
+        self.h, self.w, self.has_behind = h, w, behind is not None
+        nbr = jnp.asarray(neighbours(tri) if nbr is None else nbr)
+        lines, front = edge_table(jax.lax.stop_gradient(pos), tri)
+        sil = _silhouette(nbr, front)
+        ids = rast.tri_id.reshape(-1)
+        dep = jax.lax.stop_gradient(rast.depth).reshape(-1)
+        p = pixel_ndc((w, h)).reshape(-1, 2).T  # (2, H*W)
+        self.pairs = _pairs(h, w, behind is not None)
+        n_virtual = 2 * (h + w) if behind is not None else 0
+        if behind is not None:  # virtual pixels outside the border: background, far away
+            p = jnp.concatenate([p, _virtual(color, behind, h, w)[1]], axis=1)
+            ids = jnp.concatenate([ids, jnp.full((n_virtual,), -1, ids.dtype)])
+            dep = jnp.concatenate([dep, jnp.ones((n_virtual,), dep.dtype)])
+        # A pair is a candidate when it shows two different triangles, one of which is
+        # within WALK - 1 steps of a silhouette edge (the walk can reach it).
+        id2 = rast.tri_id
+        near = jnp.any(sil, axis=1)
+        for _ in range(WALK - 1):
+            near = near | jnp.any(near[jnp.maximum(nbr, 0)] & (nbr >= 0), axis=1)
+        on_sil = (id2 >= 0) & near[jnp.maximum(id2, 0)]
+        cand_h = (id2[:, :-1] != id2[:, 1:]) & (on_sil[:, :-1] | on_sil[:, 1:])
+        cand_v = (id2[:-1] != id2[1:]) & (on_sil[:-1] | on_sil[1:])
+        cand = [cand_h.reshape(-1), cand_v.reshape(-1)]
+        if behind is not None:  # border pixels on a silhouette triangle (order of `_pairs`)
+            cand += [on_sil[:, 0], on_sil[:, -1], on_sil[0], on_sil[-1]]
+        table = _compaction(jnp.concatenate(cand))
+        n_pairs = self.pairs[0].shape[0]
+        cap = int(capacity) if capacity is not None else 16 * (w + h)
+        self.cap = max(1, min(cap, n_pairs))
+        self.n_chunks = -(-n_pairs // self.cap)
+        # Everything a chunk reads besides the colours and positions, passed explicitly
+        # (`more_tangent`'s functions close over no array).
+        self.aux = (ids, dep, p, table, lines, sil, nbr, tri)
+
+    def flat(self, color, behind):
+        """(H*W + virtual, C): the colours, then the virtual pixels' (linear in both)."""
+        flat = color.reshape(-1, color.shape[-1])
+        if not self.has_behind:
+            return flat
+        behind = jnp.asarray(behind, color.dtype)
+        return jnp.concatenate([flat, _virtual(color, behind, self.h, self.w)[0]])
+
+    def image(self, flat, shape):
+        return flat[: self.h * self.w].reshape(shape)
+
+    def chunk(self, k, delta, flat, pos, aux=None):
+        """`delta` plus the blends of candidates number k*cap .. (k+1)*cap - 1 (usually
+        all of them: k = 0), differentiable in `flat` and `pos`."""
+        ids, dep, p, table, lines, sil, nbr, tri = self.aux if aux is None else aux
+        pa, pb, horiz = (jnp.asarray(x) for x in self.pairs)
+        sel, valid = _select(table, k * self.cap, self.cap)
+        sa = jnp.where(valid, pa[sel], 0)  # an empty slot: pixel 0 with itself, no blend
+        sb = jnp.where(valid, pb[sel], 0)
+        da, db = _blend_pairs(flat[sa], flat[sb], ids[sa], ids[sb], dep[sa], dep[sb], p[:, sa],
+                              p[:, sb], lines, sil, nbr, horiz[sel], (self.w, self.h), pos,
+                              tri)  # fmt: skip
+        return delta.at[sa].add(da).at[sb].add(db)
+
+    def _loop(self, step, init, n_cand):
+        """`step(k, acc)` for every chunk k >= 1 that holds candidates, in a static-length
+        scan of `lax.cond`s (reverse-mode AD cannot go through a loop of dynamic length),
+        itself skipped unless there are more candidates than one chunk. `any_member`: one
+        real cond under `vmap` (see jaxshade._members)."""
+        cap = self.cap
+
+        def body(acc, k):
+            return jax.lax.cond(any_member(k * cap < n_cand), lambda a: step(k, a),
+                                lambda a: a, acc), None  # fmt: skip
+
+        def run(acc):
+            return jax.lax.scan(body, acc, jnp.arange(1, self.n_chunks))[0]
+
+        return jax.lax.cond(any_member(n_cand > cap), run, lambda a: a, init)
+
+    def more(self, delta, flat, pos):
+        """`delta` plus the blends of the chunks after the first (the blended forward).
+        Rematerialised (`jax.checkpoint`): under reverse mode a `cond` keeps the residuals
+        of both branches, so the untaken scan would otherwise write and read WALK x
+        capacity residuals per chunk (cel shading's thickness gradient at 256²: 131 -> 84
+        ms)."""
+        n_cand = self.aux[3][2][-1]
+        step = lambda k, d: self.chunk(k, d, flat, pos)
+        return jax.checkpoint(lambda d: self._loop(step, d, n_cand))(delta)
+
+    def more_tangent(self, flat, pos, dflat, dpos):
+        """The derivative of `more` at (flat, pos) along (dflat, dpos) (either None: zero),
+        (H*W + virtual, C). Given with its transpose (`jaxshade._linear`), so reverse mode
+        does not copy the loop's inputs out of its `cond` as residuals."""
+        which = (dflat is not None, dpos is not None)
+        res = (flat, pos, self.aux)
+
+        def tangent(res, lin):
+            flat, pos, aux = res
+            lin = iter(lin)
+            dfl = next(lin) if which[0] else jnp.zeros_like(flat)
+            dp = next(lin) if which[1] else jnp.zeros_like(pos)
+
+            def step(k, acc):
+                f = lambda fl, p, a: self.chunk(k, a, fl, p, aux)
+                return jax.jvp(f, (flat, pos, jnp.zeros_like(acc)), (dfl, dp, acc))[1]
+
+            return self._loop(step, jnp.zeros_like(flat), aux[3][2][-1])
+
+        def transpose(res, ct):
+            flat, pos, aux = res
+
+            def step(k, acc):
+                _, vjp = jax.vjp(lambda fl, p: self.chunk(k, jnp.zeros_like(ct), fl, p, aux),
+                                 flat, pos)  # fmt: skip
+                g = vjp(ct)
+                return tuple(a + x for a, x in zip(acc, g, strict=True))
+
+            g = self._loop(step, (jnp.zeros_like(flat), jnp.zeros_like(pos)), aux[3][2][-1])
+            return tuple(x for x, keep in zip(g, which, strict=True) if keep)
+
+        lin = tuple(x for x in (dflat, dpos) if x is not None)
+        if _linear.AVAILABLE:
+            return _linear.linear_map(tangent, transpose, res, lin)
+        return tangent(res, lin)  # plain JAX (reverse mode copies the loop's inputs)
 
 
 def _blend(color, rast, pos, tri, nbr, capacity, behind):
     """The blended forward of `antialias` (its arguments, validated)."""
-    h, w = rast.tri_id.shape
-    n_ch = color.shape[-1]
-    nbr = jnp.asarray(neighbours(tri) if nbr is None else nbr)
-    lines, front = edge_table(pos, tri)
-    sil = _silhouette(nbr, jax.lax.stop_gradient(front))
-    ids = rast.tri_id.reshape(-1)
-    dep = jax.lax.stop_gradient(rast.depth).reshape(-1)
-    flat = color.reshape(-1, n_ch)
-    p = pixel_ndc((w, h)).reshape(-1, 2).T  # (2, H*W)
-    pa, pb, horiz = _pairs(h, w, behind is not None)
-    n_virtual = 2 * (h + w) if behind is not None else 0
-    if behind is not None:  # virtual pixels outside the border: background, far away
-        v_col, v_p = _virtual(color, jnp.asarray(behind, color.dtype), h, w)
-        flat = jnp.concatenate([flat, v_col])
-        p = jnp.concatenate([p, v_p], axis=1)
-        ids = jnp.concatenate([ids, jnp.full((n_virtual,), -1, ids.dtype)])
-        dep = jnp.concatenate([dep, jnp.ones((n_virtual,), dep.dtype)])
-    # A pair is a candidate when it shows two different triangles, one of which is within
-    # WALK - 1 steps of a silhouette edge (the walk can reach it).
-    id2 = rast.tri_id
-    near = jnp.any(sil, axis=1)
-    for _ in range(WALK - 1):
-        near = near | jnp.any(near[jnp.maximum(nbr, 0)] & (nbr >= 0), axis=1)
-    on_sil = (id2 >= 0) & near[jnp.maximum(id2, 0)]
-    cand_h = (id2[:, :-1] != id2[:, 1:]) & (on_sil[:, :-1] | on_sil[:, 1:])
-    cand_v = (id2[:-1] != id2[1:]) & (on_sil[:-1] | on_sil[1:])
-    cand = [cand_h.reshape(-1), cand_v.reshape(-1)]
-    if behind is not None:  # border pixels on a silhouette triangle (order of `_pairs`)
-        cand += [on_sil[:, 0], on_sil[:, -1], on_sil[0], on_sil[-1]]
-    table = _compaction(jnp.concatenate(cand))
-    n_pairs = pa.shape[0]
-    cap = int(capacity) if capacity is not None else 16 * (w + h)
-    cap = max(1, min(cap, n_pairs))
-    n_cand = table[2][-1]
-    pa_j, pb_j, horiz_j = jnp.asarray(pa), jnp.asarray(pb), jnp.asarray(horiz)
-
-    def chunk(k, delta):
-        # Candidates number k*cap .. (k+1)*cap - 1 (usually all of them: k = 0).
-        sel, valid = _select(table, k * cap, cap)
-        sa = jnp.where(valid, pa_j[sel], 0)  # an empty slot: pixel 0 with itself, no blend
-        sb = jnp.where(valid, pb_j[sel], 0)
-        hz = horiz_j[sel]
-        da, db = _blend_pairs(flat[sa], flat[sb], ids[sa], ids[sb], dep[sa], dep[sb], p[:, sa],
-                              p[:, sb], lines, sil, nbr, hz, (w, h), pos, tri)  # fmt: skip
-        return delta.at[sa].add(da).at[sb].add(db)
-
+    b = _Blend(color, rast, pos, tri, nbr, capacity, behind)
+    flat = b.flat(color, behind)
     # Chunks until every candidate is done: nothing is dropped, however long the
-    # outline. The first chunk (usually all of them) always runs; the others are a
-    # static-length scan of `lax.cond`s (reverse-mode AD cannot go through a loop of
-    # dynamic length), entered only when there are more candidates than one chunk.
-    delta = chunk(0, jnp.zeros_like(flat))
-    n_chunks = -(-n_pairs // cap)
-    if n_chunks > 1:
-
-        def body(delta, k):
-            delta = jax.lax.cond(any_member(k * cap < n_cand), lambda d: chunk(k, d),
-                                 lambda d: d, delta)  # fmt: skip
-            return delta, None
-
-        def more(delta):
-            return jax.lax.scan(body, delta, jnp.arange(1, n_chunks))[0]
-
-        # Rematerialised (`jax.checkpoint`): under reverse mode a `cond` keeps the
-        # residuals of both branches, so an untaken scan of chunks would otherwise
-        # write and read WALK x capacity residuals per chunk (cel shading's thickness
-        # gradient at 256²: 131 -> 84 ms). Its inputs are still copied out of the cond
-        # as residuals (JAX's cond partial evaluation forwards none): about 8 of the
-        # 17 ms of the colour gradient of one antialiased draw at 512² (measured).
-        # `any_member`: one real cond under `vmap` (see jaxshade._members).
-        delta = jax.lax.cond(any_member(n_cand > cap), jax.checkpoint(more), lambda d: d, delta)
-    return (flat + delta)[: h * w].reshape(color.shape)
+    # outline. The first chunk (usually all of them) always runs.
+    delta = b.chunk(0, jnp.zeros_like(flat), flat, pos)
+    if b.n_chunks > 1:
+        delta = b.more(delta, flat, pos)
+    return b.image(flat + delta, color.shape)

@@ -6,7 +6,9 @@
   `np.nonzero`.
 - `antialias` with a capacity far below its candidate count (many chunks: the path a
   long outline takes) against one chunk holding every candidate: the same blended image
-  and the same gradients (nothing dropped, nothing counted twice).
+  and the same gradients (nothing dropped, nothing counted twice), for the blended
+  forward and for the exact one (reverse mode, `jacfwd`, and reverse mode under `vmap`:
+  the later chunks' derivative has its own transpose and batching, `jaxshade._linear`).
 - `any_member`: a `lax.cond` stays a `cond` under `jax.vmap`.
 
 Small sizes; the end-to-end gradient checks are in test_gradients.py.
@@ -83,24 +85,53 @@ def test_many_chunks_equal_one_chunk_in_value_and_gradient():
     behind = jnp.zeros_like(color)
     wts = jnp.asarray(np.random.default_rng(3).random(color.shape), jnp.float32)
 
-    def f(c, pos, capacity):  # the weighted sum of the blended image: a dropped or
-        # doubled blend changes it, and its gradient is the derivative of the default
+    def f(c, pos, capacity, forward="blend"):  # the weighted sum of the blended image: a
+        # dropped or doubled blend changes it, and its gradient is the derivative of the
+        # default (forward="exact": the image unchanged, the blend's derivative)
         out = js.antialias(c, rast, pos, tri, nbr=nbr, capacity=capacity, behind=behind,
-                           forward="blend")  # fmt: skip
+                           forward=forward)  # fmt: skip
         return jnp.sum(wts * out)
 
-    vg = lambda capacity: jax.value_and_grad(f, argnums=(0, 1))(color, d.clip, capacity)
-    (v_1, g_1), (v_n, g_n) = jax.jit(lambda: (vg(None), vg(7)))()
+    shift = jnp.zeros_like(d.clip).at[:, 0].set(0.05 * d.clip[:, 3])  # NDC x += 0.05
+
+    def modes(capacity):
+        exact = lambda c, p: f(c, p, capacity, "exact")
+        return (
+            jax.value_and_grad(f, argnums=(0, 1))(color, d.clip, capacity),
+            jax.grad(exact, argnums=(0, 1))(color, d.clip),  # reverse mode
+            # forward mode, batched over its tangents (jacfwd): along a colour scale and
+            # a sideways shift of the geometry
+            jax.jacfwd(lambda s: exact(color * s[0], d.clip + s[1] * shift))(jnp.array([1.0, 0.0])),
+            # reverse mode batched over two images (vmap over parameters or views)
+            jax.vmap(jax.grad(exact, argnums=(0, 1)), in_axes=(0, None))(
+                jnp.stack([color, 0.5 * color]), d.clip
+            ),
+        )
+
+    one, many = jax.jit(lambda: (modes(None), modes(7)))()
     ids = np.asarray(tri_id)
     outline = np.sum((ids[:, 1:] < 0) != (ids[:, :-1] < 0)) + np.sum(
         (ids[1:] < 0) != (ids[:-1] < 0)
     )
     assert outline > 7 * 3  # outline pairs alone (all candidates) take several chunks of 7
+    (v_1, g_1), (v_n, _) = one[0], many[0]
     assert abs(float(v_1) - float(jnp.sum(wts * color))) > 0.01  # something was blended
     np.testing.assert_allclose(v_n, v_1, rtol=1e-6)  # a pixel's pairs add in another order
-    for a, b in zip(g_n, g_1, strict=True):
+    for a, b in zip(jax.tree.leaves(many), jax.tree.leaves(one), strict=True):
         assert float(jnp.abs(b).max()) > 0
         np.testing.assert_allclose(a, b, atol=1e-5 * float(jnp.abs(b).max()))
+    # The exact forward's derivative is the blend's, in both modes and batched.
+    g_exact, jac, g_batch = one[1], one[2], one[3]
+    for a, b in zip(g_exact, g_1, strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-5 * float(jnp.abs(b).max()))
+    along = [float(jnp.sum(g_1[0] * color)), float(jnp.sum(g_1[1] * shift))]
+    assert abs(along[1]) > 1.0  # the shift moves the outline (half a pixel)
+    np.testing.assert_allclose(jac, along, rtol=1e-4)
+    for a, b in zip(g_batch, g_1, strict=True):
+        np.testing.assert_allclose(a[0], b, atol=1e-5 * float(jnp.abs(b).max()))
+    # The blend is linear in the colours: half the colour steps, half the position gradient.
+    g_pos = g_batch[1]
+    np.testing.assert_allclose(g_pos[1], 0.5 * g_pos[0], atol=1e-5 * float(jnp.abs(g_pos).max()))
 
 
 def test_any_member_keeps_a_cond_under_vmap():

@@ -1,0 +1,73 @@
+"""`linear_map`: a linear function with its own transpose, under every JAX transform.
+
+Why: the silhouette derivative (`jaxshade._antialias`) loops over candidate chunks behind
+a `lax.cond`. Reverse mode of a `cond` splits it into a primal and a tangent `cond`, and
+the primal one returns every input the tangent branch reads as a residual, by copy (JAX's
+cond partial evaluation forwards none of them): at 512² that was two thirds of the
+colour-and-position `vjp` of one antialiased draw (15 ms, against 5.5 ms without the
+loop). Given the tangent map and its transpose as two functions, each with its own
+`cond`, reverse mode calls the transpose directly and nothing is copied.
+
+`jax.custom_derivatives.linear_call` is that mechanism, but it has no batching rule, so
+`jax.jacfwd` and `jax.vmap` of a draw would fail. One is registered here: the call is
+batched by vmapping both functions. Where JAX lacks what this needs (its internals
+moved), `AVAILABLE` is False and the callers compute the same values with plain JAX.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+
+
+try:  # private JAX names: checked here, with a plain-JAX fallback in the callers
+    from jax._src import core as _core
+    from jax._src.custom_derivatives import linear_call_p as _linear_call_p
+    from jax._src.interpreters import batching as _batching
+    from jax.custom_derivatives import linear_call as _linear_call
+
+    AVAILABLE = True
+except Exception:  # pragma: no cover - depends on the JAX version
+    AVAILABLE = False
+
+
+def linear_map(fun: Callable, transpose: Callable, residuals: Any, linear: Any) -> Any:
+    """`fun(residuals, linear)`, linear in `linear`, whose transpose is
+    `transpose(residuals, cotangent) -> cotangent of linear` (same tree as `linear`).
+
+    Both must be functions of their arguments only (no closed-over arrays that a
+    transform traces). Requires `AVAILABLE`."""
+    return _linear_call(fun, transpose, residuals, linear)
+
+
+def _batch(vals, dims, *, callee, transpose_thunk, num_callee_consts, num_res):
+    """`vmap` of a `linear_call`: another `linear_call` of both functions vmapped. The
+    residuals keep their batch axes (unbatched ones stay unbatched); the linear inputs
+    are batched (broadcast where they were not), so the transpose's outputs are too."""
+    size = next(v.shape[d] for v, d in zip(vals, dims, strict=True) if d is not None)
+    n_res = num_callee_consts + num_res
+    res = [v if d is None else _batching.moveaxis(v, d, 0) for v, d in
+           zip(vals[:n_res], dims[:n_res], strict=True)]  # fmt: skip
+    res_axes = [None if d is None else 0 for d in dims[:n_res]]
+    lin = [_batching.bdim_at_front(v, d, size) for v, d in
+           zip(vals[n_res:], dims[n_res:], strict=True)]  # fmt: skip
+    f = _core.jaxpr_as_fun(callee)
+    t_jaxpr, t_consts = transpose_thunk()
+    ft = _core.jaxpr_as_fun(t_jaxpr)
+
+    def fun(r, x):
+        return jax.vmap(lambda r, x: f(*r, *x), in_axes=(res_axes, 0))(r, x)
+
+    def fun_t(r, ct):
+        # The transpose reads the call's residuals (not the callee's constants).
+        return jax.vmap(lambda r, c: ft(*t_consts, *r[num_callee_consts:], *c),
+                        in_axes=(res_axes, 0))(r, ct)  # fmt: skip
+
+    out = _linear_call(fun, fun_t, res, lin)
+    return out, [0] * len(out)
+
+
+if AVAILABLE and _linear_call_p not in _batching.fancy_primitive_batchers:
+    _batching.primitive_batchers[_linear_call_p] = _batch
