@@ -9,9 +9,12 @@ loop). Given the tangent map and its transpose as two functions, each with its o
 `cond`, reverse mode calls the transpose directly and nothing is copied.
 
 `jax.custom_derivatives.linear_call` is that mechanism, but it has no batching rule, so
-`jax.jacfwd` and `jax.vmap` of a draw would fail. One is registered here: the call is
-batched by vmapping both functions. Where JAX lacks what this needs (its internals
-moved), `AVAILABLE` is False and the callers compute the same values with plain JAX.
+`jax.jacfwd` and `jax.vmap` of a draw would fail, and its JVP rule refuses tangents of
+the residuals, so second derivatives (`jax.hessian` of a loss) would fail. Both rules
+are registered here: the call is batched by vmapping both functions, and the residuals'
+tangents go through plain JAX differentiation of the function (the linear inputs'
+through the call itself). Where JAX lacks what this needs (its internals moved),
+`AVAILABLE` is False and the callers compute the same values with plain JAX.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ import jax
 try:  # private JAX names: checked here, with a plain-JAX fallback in the callers
     from jax._src import core as _core
     from jax._src.custom_derivatives import linear_call_p as _linear_call_p
-    from jax._src.interpreters import batching as _batching
+    from jax._src.interpreters import ad as _ad, batching as _batching
     from jax.custom_derivatives import linear_call as _linear_call
 
     AVAILABLE = True
@@ -69,5 +72,26 @@ def _batch(vals, dims, *, callee, transpose_thunk, num_callee_consts, num_res):
     return out, [0] * len(out)
 
 
-if AVAILABLE and _linear_call_p not in _batching.fancy_primitive_batchers:
-    _batching.primitive_batchers[_linear_call_p] = _batch
+def _jvp(primals, tangents, *, callee, transpose_thunk, num_callee_consts, num_res):
+    """JVP of a `linear_call`: another call along the linear inputs' tangents, plus, where
+    the residuals (or the function's constants) have tangents too, the function's own
+    derivative along them, by plain JAX (so any order of differentiation works)."""
+    n = num_callee_consts + num_res
+    params = dict(callee=callee, transpose_thunk=transpose_thunk,
+                  num_callee_consts=num_callee_consts, num_res=num_res)  # fmt: skip
+    res, lin = list(primals[:n]), list(primals[n:])
+    d_res, d_lin = tangents[:n], tangents[n:]
+    out = _linear_call_p.bind(*res, *lin, **params)
+    d_out = _linear_call_p.bind(*res, *(_ad.instantiate_zeros(t) for t in d_lin), **params)
+    if all(type(t) is _ad.Zero for t in d_res):
+        return out, d_out
+    f = _core.jaxpr_as_fun(callee)
+    d_res = [_ad.instantiate_zeros(t) for t in d_res]
+    _, d_more = jax.jvp(lambda *r: f(*r, *lin), res, d_res)
+    return out, [a + b for a, b in zip(d_out, d_more, strict=True)]
+
+
+if AVAILABLE:
+    if _linear_call_p not in _batching.fancy_primitive_batchers:
+        _batching.primitive_batchers[_linear_call_p] = _batch
+    _ad.primitive_jvps[_linear_call_p] = _jvp

@@ -9,10 +9,14 @@
   and the same gradients (nothing dropped, nothing counted twice), for the blended
   forward and for the exact one (reverse mode, `jacfwd`, and reverse mode under `vmap`:
   the later chunks' derivative has its own transpose and batching, `jaxshade._linear`).
+- `_linear.linear_map` (a linear map with its own transpose) against plain JAX on the
+  same map, in reverse and forward mode, under `vmap`, and to second order.
 - `any_member`: a `lax.cond` stays a `cond` under `jax.vmap`.
 
 Small sizes; the end-to-end gradient checks are in test_gradients.py.
 """
+
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -21,7 +25,7 @@ import pytest
 from shaders import Lambert
 
 import jaxshade as js
-from jaxshade import _antialias, _render
+from jaxshade import _antialias, _linear, _render
 from jaxshade._members import any_member
 
 
@@ -132,6 +136,36 @@ def test_many_chunks_equal_one_chunk_in_value_and_gradient():
     # The blend is linear in the colours: half the colour steps, half the position gradient.
     g_pos = g_batch[1]
     np.testing.assert_allclose(g_pos[1], 0.5 * g_pos[0], atol=1e-5 * float(jnp.abs(g_pos).max()))
+
+
+@pytest.mark.skipif(not _linear.AVAILABLE, reason="this JAX lacks linear_call (plain-JAX path)")
+def test_linear_map_equals_plain_jax_in_every_mode():
+    # A map linear in x with a nonlinear residual r, given with its transpose, inside a
+    # function nonlinear in both: reverse and forward mode, batched, and second order
+    # (the residuals' tangents) must equal plain JAX on the same map.
+    def tangent(r, x):
+        return (jnp.sin(r[0]) * x[0] + r[1] * x[1][::-1],)
+
+    def transpose(r, ct):
+        return (jnp.sin(r[0]) * ct[0], (r[1] * ct[0])[::-1])
+
+    def f(a, custom):
+        r, x = (a**2, jnp.exp(a[::-1])), (jnp.cos(a), a[:1] * a)
+        y = _linear.linear_map(tangent, transpose, r, x) if custom else tangent(r, x)
+        return jnp.sum(y[0] ** 2 * a)
+
+    a = jnp.linspace(0.3, 1.7, 5)
+    both = lambda t: [np.asarray(t(functools.partial(f, custom=c))) for c in (True, False)]
+    for t in (
+        lambda g: jax.grad(g)(a),
+        lambda g: jax.jacfwd(g)(a),
+        lambda g: jax.hessian(g)(a),
+        lambda g: jax.vmap(jax.grad(g))(jnp.stack([a, 2.0 * a])),
+        lambda g: jax.jit(jax.jacrev(jax.grad(g)))(a),
+    ):
+        got, want = both(t)
+        assert np.abs(want).max() > 0
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6 * np.abs(want).max())
 
 
 def test_any_member_keeps_a_cond_under_vmap():
