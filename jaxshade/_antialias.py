@@ -279,19 +279,23 @@ def _pairs(h: int, w: int, border: bool):
     return np.concatenate(a), np.concatenate(b), np.concatenate(horiz)
 
 
-def _virtual(color, behind, h: int, w: int):
-    """Colours (2(H + W), C) and NDC centres (2, 2(H + W)) of the virtual pixels outside
-    the border (order of `_pairs`): what is behind the draw at the adjacent border pixel.
-    The centres are `pixel_ndc`'s formula at indices -1 and W (H), in float64 then
-    rounded once: an edge on the image border then sits exactly halfway and blends
-    nothing (a float32 recomputation is an ulp off and leaks ~1e-6)."""
+def _virtual_colours(color, behind, h: int, w: int):
+    """(2(H + W), C) colours of the virtual pixels outside the border (order of `_pairs`):
+    what is behind the draw at the adjacent border pixel (linear in `behind`)."""
     behind = jnp.broadcast_to(behind, color.shape)
-    col = jnp.concatenate([behind[:, 0], behind[:, -1], behind[0], behind[-1]])
+    return jnp.concatenate([behind[:, 0], behind[:, -1], behind[0], behind[-1]])
+
+
+def _virtual_centres(h: int, w: int) -> jax.Array:
+    """(2, 2(H + W)) NDC centres of the virtual pixels (order of `_pairs`): `pixel_ndc`'s
+    formula at indices -1 and W (H), in float64 then rounded once: an edge on the image
+    border then sits exactly halfway and blends nothing (a float32 recomputation is an
+    ulp off and leaks ~1e-6)."""
     xs = (np.arange(w) + 0.5) / w * 2 - 1
     ys = 1 - (np.arange(h) + 0.5) / h * 2
     px = np.concatenate([np.full(h, -1 - 1 / w), np.full(h, 1 + 1 / w), xs, xs])
     py = np.concatenate([ys, ys, np.full(w, 1 + 1 / h), np.full(w, -1 - 1 / h)])
-    return col, jnp.asarray(np.stack([px, py]), jnp.float32)
+    return jnp.asarray(np.stack([px, py]), jnp.float32)
 
 
 def antialias(
@@ -360,17 +364,18 @@ def _exact_forward_jvp(cfg, primals, tangents):
         return color, jnp.zeros_like(color)
     rast = Rast(tri_id, jnp.zeros(tri_id.shape + (3,), jnp.float32), depth)
     b = _Blend(color, rast, pos, tri, nbr, capacity, behind if has_behind else None)
-    primal = (color, behind, pos)
-    inst = [jnp.zeros_like(x) if t is None else t for t, x in zip(tans, primal, strict=True)]
+    inst = [jnp.zeros_like(x) if t is None else t
+            for t, x in zip(tans, (color, behind, pos), strict=True)]  # fmt: skip
+    # `flat` is linear in the colours and what is behind: its tangent is itself.
+    flat, dflat = b.flat(color, behind), b.flat(inst[0], inst[1])
 
-    def first(c, bh, p):  # the image with chunk 0's blend (the blend's primal is dead code)
-        flat = b.flat(c, bh)
-        return flat + b.chunk(0, jnp.zeros_like(flat), flat, p)
+    def first(fl, p):  # the image with chunk 0's blend (the blend's primal is dead code)
+        return fl + b.chunk(0, jnp.zeros_like(fl), fl, p)
 
-    _, dout = jax.jvp(first, primal, tuple(inst))
+    _, dout = jax.jvp(first, (flat, pos), (dflat, inst[2]))
     if b.n_chunks > 1:
-        dflat = None if tans[0] is None and tans[1] is None else b.flat(inst[0], inst[1])
-        dout = dout + b.more_tangent(b.flat(color, behind), pos, dflat, tans[2])
+        colour_tangent = tans[0] is not None or tans[1] is not None
+        dout = dout + b.more_tangent(flat, pos, dflat if colour_tangent else None, tans[2])
     return color, b.image(dout, color.shape)
 
 
@@ -392,7 +397,7 @@ class _Blend:
         self.pairs = _pairs(h, w, behind is not None)
         n_virtual = 2 * (h + w) if behind is not None else 0
         if behind is not None:  # virtual pixels outside the border: background, far away
-            p = jnp.concatenate([p, _virtual(color, behind, h, w)[1]], axis=1)
+            p = jnp.concatenate([p, _virtual_centres(h, w)], axis=1)
             ids = jnp.concatenate([ids, jnp.full((n_virtual,), -1, ids.dtype)])
             dep = jnp.concatenate([dep, jnp.ones((n_virtual,), dep.dtype)])
         # A pair is a candidate when it shows two different triangles, one of which is
@@ -416,13 +421,18 @@ class _Blend:
         # (`more_tangent`'s functions close over no array).
         self.aux = (ids, dep, p, table, lines, sil, nbr, tri)
 
+    @staticmethod
+    def count(aux) -> jax.Array:
+        """() int32: the number of candidate pairs (the packed table's last prefix sum)."""
+        return aux[3][2][-1]
+
     def flat(self, color, behind):
         """(H*W + virtual, C): the colours, then the virtual pixels' (linear in both)."""
         flat = color.reshape(-1, color.shape[-1])
         if not self.has_behind:
             return flat
         behind = jnp.asarray(behind, color.dtype)
-        return jnp.concatenate([flat, _virtual(color, behind, self.h, self.w)[0]])
+        return jnp.concatenate([flat, _virtual_colours(color, behind, self.h, self.w)])
 
     def image(self, flat, shape):
         return flat[: self.h * self.w].reshape(shape)
@@ -462,9 +472,8 @@ class _Blend:
         of both branches, so the untaken scan would otherwise write and read WALK x
         capacity residuals per chunk (cel shading's thickness gradient at 256²: 131 -> 84
         ms)."""
-        n_cand = self.aux[3][2][-1]
         step = lambda k, d: self.chunk(k, d, flat, pos)
-        return jax.checkpoint(lambda d: self._loop(step, d, n_cand))(delta)
+        return jax.checkpoint(lambda d: self._loop(step, d, self.count(self.aux)))(delta)
 
     def more_tangent(self, flat, pos, dflat, dpos):
         """The derivative of `more` at (flat, pos) along (dflat, dpos) (either None: zero),
@@ -483,7 +492,7 @@ class _Blend:
                 f = lambda fl, p, a: self.chunk(k, a, fl, p, aux)
                 return jax.jvp(f, (flat, pos, jnp.zeros_like(acc)), (dfl, dp, acc))[1]
 
-            return self._loop(step, jnp.zeros_like(flat), aux[3][2][-1])
+            return self._loop(step, jnp.zeros_like(flat), self.count(aux))
 
         def transpose(res, ct):
             flat, pos, aux = res
@@ -494,7 +503,7 @@ class _Blend:
                 g = vjp(ct)
                 return tuple(a + x for a, x in zip(acc, g, strict=True))
 
-            g = self._loop(step, (jnp.zeros_like(flat), jnp.zeros_like(pos)), aux[3][2][-1])
+            g = self._loop(step, (jnp.zeros_like(flat), jnp.zeros_like(pos)), self.count(aux))
             return tuple(x for x, keep in zip(g, which, strict=True) if keep)
 
         lin = tuple(x for x in (dflat, dpos) if x is not None)

@@ -91,7 +91,15 @@ def _jvp(primals, tangents, *, callee, transpose_thunk, num_callee_consts, num_r
     return out, [a + b for a, b in zip(d_out, d_more, strict=True)]
 
 
-if AVAILABLE:
-    if _linear_call_p not in _batching.fancy_primitive_batchers:
-        _batching.primitive_batchers[_linear_call_p] = _batch
-    _ad.primitive_jvps[_linear_call_p] = _jvp
+def _register() -> bool:
+    """Install both rules; False (the plain-JAX fallback) where JAX's tables moved."""
+    try:
+        if _linear_call_p not in _batching.fancy_primitive_batchers:
+            _batching.primitive_batchers[_linear_call_p] = _batch
+        _ad.primitive_jvps[_linear_call_p] = _jvp
+    except Exception:  # pragma: no cover - depends on the JAX version
+        return False
+    return True
+
+
+AVAILABLE = AVAILABLE and _register()
