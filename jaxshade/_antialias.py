@@ -364,18 +364,17 @@ def _exact_forward_jvp(cfg, primals, tangents):
         return color, jnp.zeros_like(color)
     rast = Rast(tri_id, jnp.zeros(tri_id.shape + (3,), jnp.float32), depth)
     b = _Blend(color, rast, pos, tri, nbr, capacity, behind if has_behind else None)
-    inst = [jnp.zeros_like(x) if t is None else t
-            for t, x in zip(tans, (color, behind, pos), strict=True)]  # fmt: skip
-    # `flat` is linear in the colours and what is behind: its tangent is itself.
-    flat, dflat = b.flat(color, behind), b.flat(inst[0], inst[1])
+    primal = (color, behind, pos)
+    inst = [jnp.zeros_like(x) if t is None else t for t, x in zip(tans, primal, strict=True)]
 
-    def first(fl, p):  # the image with chunk 0's blend (the blend's primal is dead code)
-        return fl + b.chunk(0, jnp.zeros_like(fl), fl, p)
+    def first(c, bh, p):  # the image with chunk 0's blend (the blend's primal is dead code)
+        flat = b.flat(c, bh)
+        return flat + b.chunk(0, jnp.zeros_like(flat), flat, p)
 
-    _, dout = jax.jvp(first, (flat, pos), (dflat, inst[2]))
+    _, dout = jax.jvp(first, primal, tuple(inst))
     if b.n_chunks > 1:
-        colour_tangent = tans[0] is not None or tans[1] is not None
-        dout = dout + b.more_tangent(flat, pos, dflat if colour_tangent else None, tans[2])
+        dflat = None if tans[0] is None and tans[1] is None else b.flat(inst[0], inst[1])
+        dout = dout + b.more_tangent(b.flat(color, behind), pos, dflat, tans[2])
     return color, b.image(dout, color.shape)
 
 
