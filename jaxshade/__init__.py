@@ -8,10 +8,11 @@ every named parameter.
 
 import os as _os
 
-from . import _xlaflags
+from . import _heap, _xlaflags
 
 
 _xlaflags.apply()  # before anything starts JAX's backends (see jaxshade._xlaflags)
+_heap.apply()  # before XLA's threads allocate (see jaxshade._heap)
 
 # In a source checkout, `effects/` and `fit/` sit beside this package; an installed wheel
 # has them inside it. Either way they import as `jaxshade.effects` and `jaxshade.fit`.

@@ -1218,6 +1218,9 @@ def machine_info() -> dict:
         info["load_average"] = [round(x, 2) for x in os.getloadavg()]
     except OSError:
         info["load_average"] = None
+    from . import _heap, _xlaflags
+
+    info["settings"] = f"XLA flag {_xlaflags.STATUS}; heap {_heap.STATUS}"
     return info
 
 
@@ -1459,6 +1462,8 @@ def write_markdown(results: dict, path: str) -> None:
         f"- OpenGL peer: {m.get('gl')}",
         f"- Load average at start / end: {m.get('load_average')} / "
         f"{results.get('load_average_end')}",
+        f"- jaxshade's process settings (jaxshade._xlaflags, jaxshade._heap): "
+        f"{m.get('settings', '?')}",
         "",
         "## How it was measured",
         "",

@@ -1,0 +1,78 @@
+"""The one heap setting jaxshade makes on Linux: keep freed memory for the next call.
+
+XLA's CPU runtime allocates each call's temporaries as one block, with `malloc`, and
+frees it when the call returns; a large program runs on a worker thread of XLA's pool.
+glibc gives a worker thread's block over 64 MB (the size of a thread arena's heap), and
+any block over 32 MB of the main heap, a fresh `mmap`, and `munmap`s it on `free`: so
+every call page-faults its whole working set again, and the kernel zeroes it page by
+page. Cel shading's `value_and_grad`, 1,280 triangles, 1024², on the 2-core benchmark
+machine: a 103 MB block, 25,568 minor page faults and 63-71 ms of kernel time a call;
+with the setting below, none (BENCHMARKS.md has the frame times).
+
+`apply()` runs when `jaxshade` is imported. With glibc it calls `mallopt` so that every
+thread allocates from the main heap (`M_ARENA_MAX` 1), never with `mmap` (`M_MMAP_MAX`
+0), and the heap keeps what is freed up to 2 GB (`M_TRIM_THRESHOLD`): a freed block is
+reused by the next call instead of faulted in again. The price: memory a call freed stays
+in the process (its resident size stays at its peak, the peak itself does not change),
+as JAX's GPU allocator keeps device memory. It does nothing
+
+- with `JAXSHADE_HEAP=0` (leave glibc's defaults alone),
+- where `GLIBC_TUNABLES` sets a `glibc.malloc` tunable or a `MALLOC_*_` variable is
+  set (the user's choice is kept), or
+- without glibc (macOS, Windows, musl): `STATUS` says "unavailable".
+
+It works fully when jaxshade is imported before JAX's backends start (the first JAX
+computation): threads that already allocated keep their own arenas, whose large blocks
+are still mapped per call ("partial" in `STATUS`).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import platform
+import sys
+
+
+M_TRIM_THRESHOLD, M_MMAP_MAX, M_ARENA_MAX = -1, -4, -8  # glibc's malloc.h
+KEEP = 2**31 - 1  # bytes of freed heap top kept (mallopt takes an int)
+_USER_VARS = ("MALLOC_ARENA_MAX", "MALLOC_MMAP_MAX_", "MALLOC_TRIM_THRESHOLD_",
+              "MALLOC_MMAP_THRESHOLD_", "MALLOC_TOP_PAD_")  # fmt: skip
+STATUS = "not applied yet"
+
+
+def _glibc():
+    """glibc's `mallopt`, or None where the C library is not glibc."""
+    if not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc":
+        return None
+    try:
+        return ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return None
+
+
+def apply() -> str:
+    """Make the `mallopt` calls of the module docstring; returns and records what
+    happened, in `STATUS`."""
+    global STATUS
+    from ._xlaflags import _backends_started
+
+    mallopt = _glibc()
+    if os.environ.get("JAXSHADE_HEAP", "1").strip().lower() in ("0", "false", "no"):
+        STATUS = "off: JAXSHADE_HEAP=0"
+    elif "glibc.malloc" in os.environ.get("GLIBC_TUNABLES", "") or any(
+        v in os.environ for v in _USER_VARS
+    ):
+        STATUS = "kept: the environment sets glibc's malloc options"
+    elif mallopt is None:
+        STATUS = "unavailable: the C library is not glibc"
+    else:
+        done = [mallopt(opt, val) for opt, val in
+                ((M_ARENA_MAX, 1), (M_MMAP_MAX, 0), (M_TRIM_THRESHOLD, KEEP))]  # fmt: skip
+        if not all(done):
+            STATUS = "unavailable: mallopt refused an option"
+        elif _backends_started():
+            STATUS = "partial: JAX's backends were started before jaxshade was imported"
+        else:
+            STATUS = "set"
+    return STATUS

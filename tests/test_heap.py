@@ -1,0 +1,73 @@
+"""The heap setting made at import (jaxshade._heap): a call's freed temporaries are reused
+by the next call instead of being mapped, page-faulted and zeroed again."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from jaxshade import _heap
+
+
+_PROBE = """
+import resource, sys
+if sys.argv[1] == "late":
+    import jax.numpy as jnp
+    jnp.zeros(1).block_until_ready()  # JAX's backends start before jaxshade is imported
+import jax, jax.numpy as jnp
+import jaxshade
+barrier = jax.lax.optimization_barrier  # two 16 MB temporaries, each computed in full
+f = jax.jit(lambda x: barrier(jnp.sin(x))[::-1].sum() + barrier(jnp.cos(x)).sum())
+x = jnp.ones((1 << 22,))
+faults = []
+for _ in range(24):
+    r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    f(x).block_until_ready()
+    faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0)
+print(jaxshade._heap.STATUS, "|", sorted(faults[4:])[10])  # the median call's
+"""
+
+PAGES = 2 * (1 << 24) // 4096  # the two temporaries' 4 KiB pages: faulted per call unkept
+
+
+def _probe(env: dict, when: str = "early") -> tuple[str, float]:
+    ours = ("JAXSHADE_HEAP", "GLIBC_TUNABLES")
+    base = {k: v for k, v in os.environ.items() if k not in ours and not k.startswith("MALLOC_")}
+    out = subprocess.run([sys.executable, "-c", _PROBE, when], env={**base, **env},
+                         capture_output=True, text=True, timeout=120, check=True)  # fmt: skip
+    status, faults = out.stdout.strip().rsplit("|", 1)
+    return status.strip(), float(faults)
+
+
+@pytest.mark.skipif(_heap._glibc() is None, reason="the heap setting is glibc's (Linux)")
+@pytest.mark.parametrize(
+    "env, status, kept",
+    [({}, "set", True), ({"JAXSHADE_HEAP": "0"}, "off", False),
+     ({"GLIBC_TUNABLES": "glibc.malloc.arena_max=2"}, "kept", False)],
+)  # fmt: skip
+def test_freed_temporaries_are_reused_unless_turned_off_or_the_user_chose(env, status, kept):
+    # By default a call of a jitted function reuses its temporaries' pages (the median
+    # call faults in none: the heap grows to the calls' working set in a few steps,
+    # where glibc maps them afresh every call); JAXSHADE_HEAP=0, or malloc options of
+    # the user's own, leave glibc's behaviour: every page, every call.
+    got_status, faults = _probe(env)
+    assert got_status.startswith(status)
+    if kept:
+        assert faults < 0.02 * PAGES
+    else:
+        assert faults > 0.9 * PAGES
+
+
+@pytest.mark.skipif(_heap._glibc() is None, reason="the heap setting is glibc's (Linux)")
+def test_a_late_import_says_the_setting_is_partial():
+    assert _probe({}, "late")[0].startswith("partial")
+
+
+def test_without_glibc_nothing_is_called(monkeypatch):
+    monkeypatch.setattr(_heap, "_glibc", lambda: None)
+    monkeypatch.delenv("JAXSHADE_HEAP", raising=False)
+    monkeypatch.delenv("GLIBC_TUNABLES", raising=False)
+    for k in [k for k in os.environ if k.startswith("MALLOC_")]:
+        monkeypatch.delenv(k)
+    assert _heap.apply().startswith("unavailable")
