@@ -1,4 +1,4 @@
-"""The one heap setting jaxshade makes on Linux: keep freed memory for the next call.
+"""An opt-in heap setting for Linux: keep freed memory for the next call.
 
 XLA's CPU runtime allocates each call's temporaries as one block, with `malloc`, and
 frees it when the call returns; a large program runs on a worker thread of XLA's pool.
@@ -9,21 +9,26 @@ page. Cel shading's `value_and_grad`, 1,280 triangles, 1024², on the 2-core ben
 machine: a 103 MB block, 25,568 minor page faults and 63-71 ms of kernel time a call;
 with the setting below, none (BENCHMARKS.md has the frame times).
 
-`apply()` runs when `jaxshade` is imported. With glibc it calls `mallopt` so that every
-thread allocates from the main heap (`M_ARENA_MAX` 1), never with `mmap` (`M_MMAP_MAX`
-0), and the heap keeps what is freed up to 2 GB (`M_TRIM_THRESHOLD`): a freed block is
-reused by the next call instead of faulted in again. The price: memory a call freed stays
-in the process (its resident size stays at its peak, the peak itself does not change),
-as JAX's GPU allocator keeps device memory. It does nothing
+`apply()` runs when `jaxshade` is imported, and does something only when asked, with
+`JAXSHADE_HEAP=1`: with glibc it then calls `mallopt` so that every thread allocates from
+the main heap (`M_ARENA_MAX` 1), never with `mmap` (`M_MMAP_MAX` 0), and the heap keeps
+what is freed up to 2 GB (`M_TRIM_THRESHOLD`): a freed block is reused by the next call
+instead of faulted in again. The price: memory a call freed stays in the process (its
+resident size stays at its peak; the peak itself does not change), as JAX's GPU
+allocator keeps device memory.
 
-- with `JAXSHADE_HEAP=0` (leave glibc's defaults alone),
-- where `GLIBC_TUNABLES` sets a `glibc.malloc` tunable or a `MALLOC_*_` variable is
-  set (the user's choice is kept), or
-- without glibc (macOS, Windows, musl): `STATUS` says "unavailable".
+Why not by default: in 2 of 14 benchmark-cell processes on the benchmark machine (and
+throughout one full benchmark run), the compile-heavy start of a process (first calls,
+`value_and_grad` and `jacfwd` compiles, the optimised tier compiling in the background)
+took 2.5-3x its CPU time with the setting (cel shading, 1,280 triangles, 512²: 30 s
+instead of 11), never without it; the cause is not found yet (BENCHMARKS.md). It is for
+a long loop of large frames, a fit at 1024², where the saving repeats every call.
 
-It works fully when jaxshade is imported before JAX's backends start (the first JAX
-computation): threads that already allocated keep their own arenas, whose large blocks
-are still mapped per call ("partial" in `STATUS`).
+It does nothing where `GLIBC_TUNABLES` sets a `glibc.malloc` tunable or a `MALLOC_*_`
+variable is set (the user's choice is kept), or without glibc (macOS, Windows, musl):
+`STATUS` says which. It works fully when jaxshade is imported before JAX's backends start
+(the first JAX computation): threads that already allocated keep their own arenas, whose
+large blocks are still mapped per call ("partial" in `STATUS`).
 """
 
 from __future__ import annotations
@@ -58,8 +63,8 @@ def apply() -> str:
     from ._xlaflags import _backends_started
 
     mallopt = _glibc()
-    if os.environ.get("JAXSHADE_HEAP", "1").strip().lower() in ("0", "false", "no"):
-        STATUS = "off: JAXSHADE_HEAP=0"
+    if os.environ.get("JAXSHADE_HEAP", "0").strip().lower() not in ("1", "true", "yes"):
+        STATUS = "off: not asked (JAXSHADE_HEAP=1 turns it on)"
     elif "glibc.malloc" in os.environ.get("GLIBC_TUNABLES", "") or any(
         v in os.environ for v in _USER_VARS
     ):

@@ -1,5 +1,6 @@
-"""The heap setting made at import (jaxshade._heap): a call's freed temporaries are reused
-by the next call instead of being mapped, page-faulted and zeroed again."""
+"""The opt-in heap setting made at import (jaxshade._heap, JAXSHADE_HEAP=1): a call's freed
+temporaries are reused by the next call instead of being mapped, page-faulted and zeroed
+again."""
 
 import os
 import subprocess
@@ -43,14 +44,14 @@ def _probe(env: dict, when: str = "early") -> tuple[str, float]:
 @pytest.mark.skipif(_heap._glibc() is None, reason="the heap setting is glibc's (Linux)")
 @pytest.mark.parametrize(
     "env, status, kept",
-    [({}, "set", True), ({"JAXSHADE_HEAP": "0"}, "off", False),
-     ({"GLIBC_TUNABLES": "glibc.malloc.arena_max=2"}, "kept", False)],
+    [({"JAXSHADE_HEAP": "1"}, "set", True), ({}, "off", False),
+     ({"JAXSHADE_HEAP": "1", "GLIBC_TUNABLES": "glibc.malloc.arena_max=2"}, "kept", False)],
 )  # fmt: skip
-def test_freed_temporaries_are_reused_unless_turned_off_or_the_user_chose(env, status, kept):
-    # By default a call of a jitted function reuses its temporaries' pages (the median
-    # call faults in none: the heap grows to the calls' working set in a few steps,
-    # where glibc maps them afresh every call); JAXSHADE_HEAP=0, or malloc options of
-    # the user's own, leave glibc's behaviour: every page, every call.
+def test_freed_temporaries_are_reused_when_asked_unless_the_user_chose(env, status, kept):
+    # With JAXSHADE_HEAP=1 a call of a jitted function reuses its temporaries' pages (the
+    # median call faults in none: the heap grows to the calls' working set in a few
+    # steps, where glibc maps them afresh every call); by default, or with malloc
+    # options of the user's own, glibc's behaviour: every page, every call.
     got_status, faults = _probe(env)
     assert got_status.startswith(status)
     if kept:
@@ -61,12 +62,12 @@ def test_freed_temporaries_are_reused_unless_turned_off_or_the_user_chose(env, s
 
 @pytest.mark.skipif(_heap._glibc() is None, reason="the heap setting is glibc's (Linux)")
 def test_a_late_import_says_the_setting_is_partial():
-    assert _probe({}, "late")[0].startswith("partial")
+    assert _probe({"JAXSHADE_HEAP": "1"}, "late")[0].startswith("partial")
 
 
 def test_without_glibc_nothing_is_called(monkeypatch):
     monkeypatch.setattr(_heap, "_glibc", lambda: None)
-    monkeypatch.delenv("JAXSHADE_HEAP", raising=False)
+    monkeypatch.setenv("JAXSHADE_HEAP", "1")
     monkeypatch.delenv("GLIBC_TUNABLES", raising=False)
     for k in [k for k in os.environ if k.startswith("MALLOC_")]:
         monkeypatch.delenv(k)
