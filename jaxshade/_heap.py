@@ -17,11 +17,11 @@ instead of faulted in again. The price: memory a call freed stays in the process
 resident size stays at its peak; the peak itself does not change), as JAX's GPU
 allocator keeps device memory.
 
-Why not by default: in 2 of 14 benchmark-cell processes on the benchmark machine (and
-throughout one full benchmark run), the compile-heavy start of a process (first calls,
-`value_and_grad` and `jacfwd` compiles, the optimised tier compiling in the background)
-took 2.5-3x its CPU time with the setting (cel shading, 1,280 triangles, 512²: 30 s
-instead of 11), never without it; the cause is not found yet (BENCHMARKS.md). It is for
+Why not by default: in 3 of about 20 benchmark-cell processes on the benchmark machine
+(and throughout one full benchmark run), the compile-heavy start of a process (first
+calls, `value_and_grad` and `jacfwd` compiles, the optimised tier compiling in the
+background) took 2-3x its CPU time with the setting (cel shading, 1,280 triangles,
+512²: 30 s instead of 11), never without it; the cause is not found yet (BENCHMARKS.md). It is for
 a long loop of large frames, a fit at 1024², where the saving repeats every call.
 
 It does nothing where `GLIBC_TUNABLES` sets a `glibc.malloc` tunable or a `MALLOC_*_`
