@@ -62,14 +62,13 @@ def apply() -> str:
     global STATUS
     from ._xlaflags import _backends_started
 
-    mallopt = _glibc()
     if os.environ.get("JAXSHADE_HEAP", "0").strip().lower() not in ("1", "true", "yes"):
         STATUS = "off: not asked (JAXSHADE_HEAP=1 turns it on)"
     elif "glibc.malloc" in os.environ.get("GLIBC_TUNABLES", "") or any(
         v in os.environ for v in _USER_VARS
     ):
         STATUS = "kept: the environment sets glibc's malloc options"
-    elif mallopt is None:
+    elif (mallopt := _glibc()) is None:
         STATUS = "unavailable: the C library is not glibc"
     else:
         done = [mallopt(opt, val) for opt, val in

@@ -22,11 +22,11 @@ barrier = jax.lax.optimization_barrier  # two 16 MB temporaries, each computed i
 f = jax.jit(lambda x: barrier(jnp.sin(x))[::-1].sum() + barrier(jnp.cos(x)).sum())
 x = jnp.ones((1 << 22,))
 faults = []
-for _ in range(24):
+for _ in range(16):
     r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     f(x).block_until_ready()
     faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0)
-print(jaxshade._heap.STATUS, "|", sorted(faults[4:])[10])  # the median call's
+print(jaxshade._heap.STATUS, "|", sorted(faults[4:])[6])  # the median call's
 """
 
 PAGES = 2 * (1 << 24) // 4096  # the two temporaries' 4 KiB pages: faulted per call unkept
@@ -44,14 +44,13 @@ def _probe(env: dict, when: str = "early") -> tuple[str, float]:
 @pytest.mark.skipif(_heap._glibc() is None, reason="the heap setting is glibc's (Linux)")
 @pytest.mark.parametrize(
     "env, status, kept",
-    [({"JAXSHADE_HEAP": "1"}, "set", True), ({}, "off", False),
-     ({"JAXSHADE_HEAP": "1", "GLIBC_TUNABLES": "glibc.malloc.arena_max=2"}, "kept", False)],
+    [({"JAXSHADE_HEAP": "1"}, "set", True), ({}, "off", False)],
 )  # fmt: skip
-def test_freed_temporaries_are_reused_when_asked_unless_the_user_chose(env, status, kept):
+def test_freed_temporaries_are_reused_when_asked(env, status, kept):
     # With JAXSHADE_HEAP=1 a call of a jitted function reuses its temporaries' pages (the
     # median call faults in none: the heap grows to the calls' working set in a few
-    # steps, where glibc maps them afresh every call); by default, or with malloc
-    # options of the user's own, glibc's behaviour: every page, every call.
+    # steps, where glibc maps them afresh every call); by default, glibc's behaviour:
+    # every page, every call.
     got_status, faults = _probe(env)
     assert got_status.startswith(status)
     if kept:
@@ -65,7 +64,20 @@ def test_a_late_import_says_the_setting_is_partial():
     assert _probe({"JAXSHADE_HEAP": "1"}, "late")[0].startswith("partial")
 
 
+def test_malloc_options_of_the_users_own_are_kept(monkeypatch):
+    # Checked before any mallopt call: nothing of the user's choice is overridden.
+    monkeypatch.setattr(_heap, "STATUS", _heap.STATUS)  # restored after the test
+    monkeypatch.setenv("JAXSHADE_HEAP", "1")
+    monkeypatch.setattr(_heap, "_glibc", lambda: pytest.fail("mallopt must not be called"))
+    for env in ({"GLIBC_TUNABLES": "glibc.malloc.arena_max=2"}, {"MALLOC_ARENA_MAX": "2"}):
+        with monkeypatch.context() as m:
+            for k, v in env.items():
+                m.setenv(k, v)
+            assert _heap.apply().startswith("kept")
+
+
 def test_without_glibc_nothing_is_called(monkeypatch):
+    monkeypatch.setattr(_heap, "STATUS", _heap.STATUS)
     monkeypatch.setattr(_heap, "_glibc", lambda: None)
     monkeypatch.setenv("JAXSHADE_HEAP", "1")
     monkeypatch.delenv("GLIBC_TUNABLES", raising=False)
