@@ -60,9 +60,9 @@ def apply() -> str:
     """Make the `mallopt` calls of the module docstring; returns and records what
     happened, in `STATUS`."""
     global STATUS
-    from ._xlaflags import _backends_started
+    from ._xlaflags import _backends_started, switch
 
-    if os.environ.get("JAXSHADE_HEAP", "0").strip().lower() not in ("1", "true", "yes"):
+    if not switch("JAXSHADE_HEAP", False):
         STATUS = "off: not asked (JAXSHADE_HEAP=1 turns it on)"
     elif "glibc.malloc" in os.environ.get("GLIBC_TUNABLES", "") or any(
         v in os.environ for v in _USER_VARS

@@ -39,12 +39,21 @@ def _backends_started() -> bool:
     return bool(xla_bridge.backends_are_initialized())
 
 
+def switch(name: str, default: bool) -> bool:
+    """The on/off environment variable `name`: "0", "false", "no" are off, "1", "true",
+    "yes" on (any case), unset or anything else `default`."""
+    value = os.environ.get(name, "").strip().lower()
+    if value in ("0", "false", "no"):
+        return False
+    return True if value in ("1", "true", "yes") else default
+
+
 def apply() -> str:
     """Add `FLAG` to `XLA_FLAGS` (see the module docstring); returns and records why or
     why not, in `STATUS`."""
     global STATUS
     flags = os.environ.get("XLA_FLAGS", "")
-    if os.environ.get("JAXSHADE_XLA_FLAGS", "1").strip().lower() in ("0", "false", "no"):
+    if not switch("JAXSHADE_XLA_FLAGS", True):
         STATUS = "off: JAXSHADE_XLA_FLAGS=0"
     elif "xla_cpu_experimental_ynn_fusion_type" in flags:
         STATUS = "kept: XLA_FLAGS already sets xla_cpu_experimental_ynn_fusion_type"

@@ -42,18 +42,15 @@ def _probe(env: dict, when: str = "early") -> tuple[str, float]:
 
 
 @pytest.mark.skipif(_heap._glibc() is None, reason="the heap setting is glibc's (Linux)")
-@pytest.mark.parametrize(
-    "env, status, kept",
-    [({"JAXSHADE_HEAP": "1"}, "set", True), ({}, "off", False)],
-)  # fmt: skip
-def test_freed_temporaries_are_reused_when_asked(env, status, kept):
+@pytest.mark.parametrize("env, status", [({"JAXSHADE_HEAP": "1"}, "set"), ({}, "off")])
+def test_freed_temporaries_are_reused_when_asked(env, status):
     # With JAXSHADE_HEAP=1 a call of a jitted function reuses its temporaries' pages (the
     # median call faults in none: the heap grows to the calls' working set in a few
     # steps, where glibc maps them afresh every call); by default, glibc's behaviour:
     # every page, every call.
     got_status, faults = _probe(env)
     assert got_status.startswith(status)
-    if kept:
+    if status == "set":
         assert faults < 0.02 * PAGES
     else:
         assert faults > 0.9 * PAGES
