@@ -22,7 +22,9 @@ only meaningful at integral values. With `integer_search="auto"`, `fit` runs
    retries of `_retry_integers`, each integer at a half, a third and its neighbours
    (`_retry_values`), the continuous values solved again through the pyramid; the
    best kept (BENCHMARKS.md, "Defaults that work": a scan at the stuck solution does
-   not point at the right count, since the continuous values are wrong for it).
+   not point at the right count, since the continuous values are wrong for it), then,
+   still above the floor, polished (`polish`: one more full-size solve from fresh
+   damping, which every fit still above its floor gets, with or without integers).
 
 The local search only picks where the full-size solve starts; the last scan, at the
 solved values, is the global one. Cost: one render per candidate scored (up to 5 at
@@ -143,6 +145,23 @@ def _full_loss(sess: _Session, solved, tf) -> float:
     return solved.loss
 
 
+def polish(sess: _Session, solved, tf):
+    """`solved`, or one more solve at full size from it with the damping reset, when
+    `solved` converged above the success floor and that solve lowers its loss.
+
+    Why: near the answer the exact image's loss moves in pixel flips, and a solver that
+    stalled there (the right band count, thickness 0.2% off, 1.3-1.5x the floor) can
+    take the step again from fresh damping; it then reaches the floor. Without this
+    step such a fit is reported stuck or not depending on round-off (which pixels
+    flip first). Costs nothing for a fit at the floor."""
+    if not solved.ok or _full_loss(sess, solved, tf) <= sess.floor:
+        return solved
+    again = sess.solve(solved.z, tf, [sess.full], "polishing, ")
+    if again.ok and _full_loss(sess, again, tf) < _full_loss(sess, solved, tf):
+        return again
+    return solved
+
+
 def _retry_values(current: float, lo: float, hi: float) -> list[float]:
     """The values a stuck integer retries, in order: a half and a third of `current`
     (a count of repeating structure, such as cel bands, found at a multiple of the right
@@ -187,14 +206,8 @@ def _retry_integers(sess: _Session, solved, tf, ints, bnds, sizes):
         if best_loss <= sess.floor:
             break
     z, tf, solved = best
-    if best_loss > sess.floor and tried:
-        # One more solve at full size from the best retry, with the damping reset: near
-        # the answer the exact image's loss moves in pixel flips, and a solver that
-        # stalled there (the right band count, thickness 0.2% off, 1.3x the floor) can
-        # take the step again from fresh damping (it then reached a loss of 0).
-        again = sess.solve(z, tf, [sess.full], "polishing, ")
-        if again.ok and _full_loss(sess, again, tf) < best_loss:
-            z, solved, best_loss = again.z, again, _full_loss(sess, again, tf)
+    solved = polish(sess, solved, tf)
+    z, best_loss = solved.z, _full_loss(sess, solved, tf)
     tf2 = _freeze_integers(sess, z, tf, ints, bnds)
     if not np.array_equal(np.asarray(tf2.value), np.asarray(tf.value)):
         again = sess.solve(z, tf2, [sess.full], "after an integer rescan, ")

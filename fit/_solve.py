@@ -56,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from ._integers import _freeze_integers, _integer_phase
+from ._integers import _freeze_integers, _integer_phase, polish
 from ._lm import LevenbergMarquardt, _State as _LMState
 from ._params import Packing, Transform
 from ._problem import _Data, _level_filters, _LossFn, _Problem, _ResidualFn, _vector, _View
@@ -572,6 +572,6 @@ def _run(sess: _Session, z, tf, ints, bnds, integer_search, sizes):
     if searching:
         z, tf, solved = _integer_phase(sess, z, tf, searching, bnds, sizes, start)
     else:
-        solved = sess.solve(z, tf, sizes, "", start=start)
+        solved = polish(sess, sess.solve(z, tf, sizes, "", start=start), tf)
         z = solved.z
     return z, tf, solved.ok, "; ".join([solved.status] + notes), insensitive, solved.loss

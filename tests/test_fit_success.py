@@ -109,3 +109,32 @@ def test_retry_values_try_a_half_and_a_third_then_neighbours():
     assert _integers._retry_values(12.0, 1, 32) == [6.0, 4.0, 11.0, 13.0, 10.0, 14.0]
     assert _integers._retry_values(2.0, 1, 32) == [1.0, 3.0, 4.0]  # 2/3 rounds to 1: once
     assert _integers._retry_values(32.0, 1, 32) == [16.0, 11.0, 31.0, 30.0]  # within bounds
+
+
+def test_a_fit_converged_above_its_floor_is_polished_once_and_kept_only_if_lower():
+    # `_integers.polish` on a stand-in session (the logic, without pixels): a solve that
+    # converged above the floor gets one more full-size solve, kept only when it lowers
+    # the loss; one at the floor, or one that failed, gets none.
+    from jaxshade.fit._solve import _Solved  # pyright: ignore[reportMissingImports]
+
+    class Session:
+        floor, full = 1.0, (48, 48)
+
+        def __init__(self, next_loss):
+            self.next_loss, self.calls = next_loss, []
+
+        def solve(self, z, tf, sizes, label):
+            self.calls.append((z.tolist(), tf, sizes, label))
+            return _Solved(z + 1, True, "converged (polishing)", loss=self.next_loss)
+
+    z, tf = np.zeros(2), object()
+    sess = Session(next_loss=0.5)  # polishing reaches the floor: kept
+    got = _integers.polish(sess, _Solved(z, True, "converged", loss=1.5), tf)
+    assert sess.calls == [([0.0, 0.0], tf, [(48, 48)], "polishing, ")]
+    assert got.loss == 0.5 and got.z.tolist() == [1.0, 1.0]
+    sess = Session(next_loss=2.0)  # polishing makes it worse: the first solve is kept
+    first = _Solved(z, True, "converged", loss=1.5)
+    assert _integers.polish(sess, first, tf) is first and len(sess.calls) == 1
+    for solved in (_Solved(z, True, "converged", loss=1.0), _Solved(z, False, "failed", loss=9.0)):
+        sess = Session(next_loss=0.0)  # at the floor, or not converged: no extra solve
+        assert _integers.polish(sess, solved, tf) is solved and sess.calls == []
