@@ -80,12 +80,17 @@ def test_many_chunks_equal_one_chunk_in_value_and_gradient():
     prog_args = _render.render_args(shader, mesh, cam, size, None, None, (0, 0, 0, 1), 0.0,
                                     None, None, True)  # fmt: skip
     prog, sz, states, rest = prog_args[0], prog_args[1], prog_args[2], prog_args[3:]
-    d = _render._Draw(prog, sz, states, rest[0], rest[1], rest[2], rest[3], rest[4], rest[6],
-                      rest[7], rest[8])  # fmt: skip
-    tri_id, dep, _ = d.raster()
-    color, _ = d.shade(tri_id)
+
+    @jax.jit  # one program (eagerly, each of the draw's operations compiles on its own)
+    def draw():
+        d = _render._Draw(prog, sz, states, rest[0], rest[1], rest[2], rest[3], rest[4],
+                          rest[6], rest[7], rest[8])  # fmt: skip
+        tri_id, dep, _ = d.raster()
+        return d.clip, tri_id, dep, d.shade(tri_id)[0]
+
+    clip, tri_id, dep, color = draw()
     rast = js.Rast(tri_id, jnp.zeros(tri_id.shape + (3,)), dep)
-    tri, nbr = jnp.asarray(d.tri), jnp.asarray(rest[8])
+    tri, nbr = jnp.asarray(rest[2]), jnp.asarray(rest[8])
     behind = jnp.zeros_like(color)
     wts = jnp.asarray(np.random.default_rng(3).random(color.shape), jnp.float32)
 
@@ -96,19 +101,19 @@ def test_many_chunks_equal_one_chunk_in_value_and_gradient():
                            forward=forward)  # fmt: skip
         return jnp.sum(wts * out)
 
-    shift = jnp.zeros_like(d.clip).at[:, 0].set(0.05 * d.clip[:, 3])  # NDC x += 0.05
+    shift = jnp.zeros_like(clip).at[:, 0].set(0.05 * clip[:, 3])  # NDC x += 0.05
 
     def modes(capacity):
         exact = lambda c, p: f(c, p, capacity, "exact")
         return (
-            jax.value_and_grad(f, argnums=(0, 1))(color, d.clip, capacity),
-            jax.grad(exact, argnums=(0, 1))(color, d.clip),  # reverse mode
+            jax.value_and_grad(f, argnums=(0, 1))(color, clip, capacity),
+            jax.grad(exact, argnums=(0, 1))(color, clip),  # reverse mode
             # forward mode, batched over its tangents (jacfwd): along a colour scale and
             # a sideways shift of the geometry
-            jax.jacfwd(lambda s: exact(color * s[0], d.clip + s[1] * shift))(jnp.array([1.0, 0.0])),
+            jax.jacfwd(lambda s: exact(color * s[0], clip + s[1] * shift))(jnp.array([1.0, 0.0])),
             # reverse mode batched over two images (vmap over parameters or views)
             jax.vmap(jax.grad(exact, argnums=(0, 1)), in_axes=(0, None))(
-                jnp.stack([color, 0.5 * color]), d.clip
+                jnp.stack([color, 0.5 * color]), clip
             ),
         )
 
