@@ -146,14 +146,16 @@ def _full_loss(sess: _Session, solved, tf) -> float:
 
 
 def polish(sess: _Session, solved, tf):
-    """`solved`, or one more solve at full size from it with the damping reset, when
-    `solved` converged above the success floor and that solve lowers its loss.
+    """`solved`, or one more solve at full size from it, started afresh (for
+    Levenberg-Marquardt: its damping reset), when `solved` converged above the success
+    floor and that solve lowers its loss.
 
     Why: near the answer the exact image's loss moves in pixel flips, and a solver that
     stalled there (the right band count, thickness 0.2% off, 1.3-1.5x the floor) can
     take the step again from fresh damping; it then reaches the floor. Without this
     step such a fit is reported stuck or not depending on round-off (which pixels
-    flip first). Costs nothing for a fit at the floor."""
+    flip first). A fit at the floor gets no extra solve; the full-size loss compared
+    is the one `fit`'s end check reads (`_full_loss` keeps it in `solved.loss`)."""
     if not solved.ok or _full_loss(sess, solved, tf) <= sess.floor:
         return solved
     again = sess.solve(solved.z, tf, [sess.full], "polishing, ")

@@ -91,9 +91,9 @@ def pytest_collection_modifyitems(items):
 # programs: each trace allocates hundreds of thousands of short-lived objects, so with
 # the default thresholds (700, 10, 10) tests/test_render.py ran 1,720 young and 14 full
 # collections, 3.4 s of its 55 s, the full ones scanning the whole imported heap (JAX,
-# SciPy, jaxshade: about 200 ms each). Collected less often, and with the heap that
-# exists once the tests are imported moved out of the collector's sight (`gc.freeze`),
-# it took 1.0-1.2 s. Cycles are still collected, less often.
+# SciPy, jaxshade: about 200 ms each). Collected less often (cycles are still
+# collected), and with the heap that exists once the tests are imported moved out of
+# the collector's sight (`gc.freeze`), it took 1.0-1.2 s.
 gc.set_threshold(50_000, 20, 100)
 
 
