@@ -25,12 +25,13 @@ Conventions (also in docs/conventions.md):
 
 Binning: each (clipped) triangle's bounding box is covered by `tile` x `tile` pixel tiles
 starting at its top-left pixel (the blended compositor uses the image's grid of tiles
-instead); the (triangle, tile) pairs are enumerated with a prefix sum and processed in
-fixed-size chunks by a `lax.while_loop` whose trip count is the number of pairs divided by
-the chunk size. Each chunk tests `tile**2` pixels per pair and scatter-mins a 64-bit
-(depth, triangle id) key into the depth buffer. The cost therefore grows with the pixels
-plus the covered triangle-tiles, never with pixels x triangles, and no triangle is ever
-dropped, however many land in one tile.
+instead; on a coarse mesh, `COARSE` or more pixels per triangle, a large triangle takes
+tiles twice as wide, in a second loop); the (triangle, tile) pairs are enumerated with a
+prefix sum and processed in fixed-size chunks by a `lax.while_loop` whose trip count is
+the number of pairs divided by the chunk size. Each chunk tests `tile**2` pixels per pair
+and scatter-mins a 64-bit (depth, triangle id) key into the depth buffer. The cost
+therefore grows with the pixels plus the covered triangle-tiles, never with pixels x
+triangles, and no triangle is ever dropped, however many land in one tile.
 """
 
 from __future__ import annotations
@@ -49,6 +50,11 @@ CULLING_MODES = ("back", "front", "none")
 SUBPIXEL = 16.0  # vertex snapping grid: 1/16 pixel
 MAX_SIZE = 16384  # largest width or height accepted
 TILE = 4  # default side of the binning tiles, in pixels
+# Pixels per triangle (W * H / T, from the shapes) at and above which the rasterizer bins
+# a large piece into tiles twice as wide: a coarse mesh on a large image. Below it (every
+# fine mesh) there is one class and one loop, as a second loop costs compile time (+0.1 s
+# at the tests' XLA options) for no gain.
+COARSE = 256
 
 
 @jax.tree_util.register_dataclass
@@ -132,14 +138,15 @@ def _clip_near(v: jax.Array, idx: jax.Array):
     return jnp.moveaxis(pieces, 1, 0), jnp.stack([count >= 3, count == 4])
 
 
-def _setup(pieces, ok, tri_index, size, tile, grid):
+def _setup(pieces, ok, tri_index, size, tile, grid, classes):
     """Per-piece edge functions, depth plane and tile bounding box, in window space.
 
     pieces: (P, 3, 4) clip positions of the pieces; ok: (P,) bool; tri_index: (P,) int32.
     Returns a float table (P, 22), an int table (P, 4) = (x0, y0, ntx, tri index) and the
-    number of tiles of each piece (P,) int32 (0 for pieces that draw nothing): the piece's
-    tiles are `tile` x `tile` pixels, ntx per row, the first at pixel (x0, y0); with `grid`
-    they are tiles of the image's grid of tiles (x0 and y0 multiples of `tile`).
+    number of tiles of each piece per tile class (`classes`, P) int32 (0 for pieces that
+    draw nothing and in the class a piece does not use): class k's tiles are `tile` * 2**k
+    pixels wide, ntx per row, the first at pixel (x0, y0); with `grid` (one class) they
+    are tiles of the image's grid of tiles (x0 and y0 multiples of `tile`).
     Written on (P,) vectors, one per vertex and component (structure of arrays: a (P, 3)
     array with a small minor axis does not vectorise on the CPU; 3x faster at 40k pieces).
     """
@@ -192,9 +199,18 @@ def _setup(pieces, ok, tri_index, size, tile, grid):
     # Otherwise tiles start at the box's corner: a small triangle straddling grid lines
     # needs fewer tiles (a 5 x 5 box: 4 tiles, not up to 9; 23% fewer tests at 20k).
     ntx, nty = (x1 - x0) // tile + 1, (y1 - y0) // tile + 1
-    ntiles = jnp.where(ok, ntx * nty, 0).astype(jnp.int32)
-    itab = jnp.stack([x0, y0, ntx, tri_index], axis=1)
-    return ftab, itab, ntiles
+    if classes == 1:
+        ntiles = jnp.where(ok, ntx * nty, 0).astype(jnp.int32)[None]
+        return ftab, jnp.stack([x0, y0, ntx, tri_index], axis=1), ntiles
+    # Two classes: a piece whose box needs at most a third as many tiles twice as wide
+    # takes those (a quarter of the pairs, each of 4x the pixels, for about as many
+    # tests: the rasterizer's time per test falls, 0.78-0.89x on the 1,280-triangle
+    # sphere at 1024²); a small piece keeps its `tile`-wide tiles.
+    btx, bty = (x1 - x0) // (2 * tile) + 1, (y1 - y0) // (2 * tile) + 1
+    big = 3 * btx * bty <= ntx * nty
+    ntiles = jnp.stack([jnp.where(ok & ~big, ntx * nty, 0), jnp.where(ok & big, btx * bty, 0)])
+    itab = jnp.stack([x0, y0, jnp.where(big, btx, ntx), tri_index], axis=1)
+    return ftab, itab, ntiles.astype(jnp.int32)
 
 
 def _chunk_coverage(base, ftab, itab, starts, ends, size, tile, chunk, mode):
@@ -349,7 +365,8 @@ def rasterize(
       "not_equal", "always" or "never": which fragment each pixel keeps, as a GPU drawing
       the triangles in order would with depth writes on (the nearest for less, the
       farthest for greater, the last drawn for equal / not_equal / always).
-    - `tile`: side in pixels of the binning tiles (a performance knob).
+    - `tile`: side in pixels of the binning tiles (a performance knob); on a coarse mesh
+      (`W * H >= 256 * T`) large triangles use tiles twice as wide.
     - `chunk`: (triangle, tile) pairs processed per loop iteration (a memory knob).
 
     **Returns:** a [`Rast`][jaxshade.Rast] with `tri_id` (H, W) int32 (-1 = background), `bary`
@@ -436,7 +453,7 @@ def _raster_loop(statics, has_depth: bool, has_after: bool):
         rest = list(rest)
         depth = rest.pop(0) if has_depth else None
         after = rest.pop(0) if has_after else None
-        ftab, itab, starts, ends = _bin(pos, tri, size, culling, depth_test, tile)
+        ftab, itab, bins = _bin(pos, tri, size, culling, depth_test, tile)
         with jax.enable_x64(True):
             empty = jnp.uint64(_EMPTY)
             pad = lambda a, fill: jnp.concatenate([a.reshape(-1), jnp.full((1,), fill, a.dtype)])
@@ -446,15 +463,20 @@ def _raster_loop(statics, has_depth: bool, has_after: bool):
                 None if after is None else pad(after, empty),
             )  # fmt: skip
 
-            def body(state):
-                base, keys = state
-                keys = _raster_chunk(keys, base, ftab, itab, starts, ends, size, tile, chunk,
-                                     mode)  # fmt: skip
-                return base + chunk, keys
-
             keys = jnp.full((size[0] * size[1] + 1,), empty, jnp.uint64)
-            cond = lambda st: st[0] < ends[-1]
-            _, keys = jax.lax.while_loop(cond, body, (jnp.int32(0), keys))
+            # One loop per tile class, each testing the same pixels per iteration; the
+            # depth buffer's min is order-free, so the classes may run one after the other.
+            for side, starts, ends in bins:
+                n = max(1, chunk * tile * tile // (side * side))
+
+                def body(state, side=side, starts=starts, ends=ends, n=n):
+                    base, keys = state
+                    keys = _raster_chunk(keys, base, ftab, itab, starts, ends, size, side, n,
+                                         mode)  # fmt: skip
+                    return base + n, keys
+
+                cond = lambda st, ends=ends: st[0] < ends[-1]
+                _, keys = jax.lax.while_loop(cond, body, (jnp.int32(0), keys))
             return keys[:-1]
 
     return jax.custom_batching.sequential_vmap(loop)
@@ -466,8 +488,10 @@ def _bin(pos, tri, size, culling, depth_test, tile, grid=False):
     pos: (V, 4) clip positions; tri: (T, 3) int32 (T >= 1). Triangle t gives pieces t
     and T + t (its second piece exists only where the near plane cuts it). With `grid`
     (the compositor, which needs primitive submission order) pieces are interleaved
-    instead: 2t and 2t + 1. Returns the piece tables of `_setup` and each piece's
-    [start, end) pair range.
+    instead: 2t and 2t + 1. Returns the piece tables of `_setup` and, per tile class
+    (two when the image has `COARSE` pixels per triangle or more, else one), (tile side,
+    each piece's first pair (P,), each piece's end pair (P,)): a piece's [start, end)
+    pair range in that class's loop (empty where it uses the other class).
     """
     n_tri = tri.shape[0]
     v = pos[jnp.clip(tri, 0, pos.shape[0] - 1)]  # (T, 3, 4)
@@ -493,14 +517,15 @@ def _bin(pos, tri, size, culling, depth_test, tile, grid=False):
     # no tiles): a `lax.map` over the two halves with a `lax.cond` skipping the second
     # ran 2.7x slower at 80k triangles (24.9 -> 9.1 ms), and two copies of the set-up
     # compile slower (+0.3 s) for no gain over this.
-    tabs = _setup(pieces.reshape((2 * n_tri, 3, 4)), (ok & valid).reshape(-1),
-                  jnp.tile(tri_index, 2), size, tile, grid)  # fmt: skip
+    classes = 2 if not grid and size[0] * size[1] >= COARSE * n_tri else 1
+    ftab, itab, ntiles = _setup(pieces.reshape((2 * n_tri, 3, 4)), (ok & valid).reshape(-1),
+                                jnp.tile(tri_index, 2), size, tile, grid, classes)  # fmt: skip
     if grid:  # interleaved: pieces t and T + t -> 2t and 2t + 1
-        tabs = [jnp.swapaxes(x.reshape((2, n_tri) + x.shape[1:]), 0, 1).reshape(x.shape)
-                for x in tabs]  # fmt: skip
-    ftab, itab, ntiles = tabs
-    ends = jnp.cumsum(ntiles)
-    return ftab, itab, ends - ntiles, ends
+        ftab, itab, ntiles = (jnp.swapaxes(x.reshape(x.shape[:a] + (2, n_tri) + x.shape[a + 1:]),
+                                           a, a + 1).reshape(x.shape)
+                              for x, a in ((ftab, 0), (itab, 0), (ntiles, 1)))  # fmt: skip
+    ends = jnp.cumsum(ntiles, axis=1)
+    return ftab, itab, [(tile << k, ends[k] - ntiles[k], ends[k]) for k in range(len(ntiles))]
 
 
 def next_after(keys: jax.Array) -> jax.Array:

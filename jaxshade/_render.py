@@ -599,7 +599,8 @@ def _composite_tiles(d: _Draw, color, depth):
         return color
     flat = color.reshape(-1, 4)
     clip = jax.lax.stop_gradient(d.clip)
-    ftab, itab, starts, ends = _bin(clip, tri, d.size, st.culling, st.depth_test, TILE, grid=True)
+    ftab, itab, [(_, starts, ends)] = _bin(clip, tri, d.size, st.culling, st.depth_test, TILE,
+                                           grid=True)  # fmt: skip
     mode = _Mode("none", "first", st.depth_test, jnp.concatenate([depth.reshape(-1), jnp.ones(1)]))
     off = jnp.arange(TILE * TILE, dtype=jnp.int32)
     mask = jnp.array(st.color_mask)

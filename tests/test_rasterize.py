@@ -122,6 +122,29 @@ def test_soup(seed, culling):
     assert (want.tri_id >= 0).mean() > 0.3
 
 
+@pytest.mark.parametrize("culling", ["back", "none"])
+def test_coarse_mesh_bins_large_triangles_in_wide_tiles(culling):
+    # 24 triangles at 96 x 96 (384 pixels each, over COARSE): large pieces go to the loop
+    # of 8-pixel tiles, small ones stay in 4-pixel tiles, some are clipped by the near
+    # plane (z_ndc down to -1.3). Both classes must be in use, and the union must be the
+    # reference's image: no pixel lost or doubled where the two loops meet.
+    from jaxshade import _raster
+
+    size = (96, 96)
+    pos, tri = ref.random_soup(5, 24, size, z_range=(-1.3, 1.0), spread=30.0)
+    assert size[0] * size[1] >= _raster.COARSE * len(tri)
+    _, _, bins = jax.jit(lambda p: _raster._bin(p, jnp.asarray(tri), size, culling, "less", 4))(
+        jnp.asarray(pos)
+    )
+    assert [side for side, _, _ in bins] == [4, 8]
+    pairs = [int(ends[-1]) for _, _, ends in bins]
+    assert pairs[0] > 0 and pairs[1] > 0, pairs
+    got, want = assert_matches_reference(
+        pos, tri, size, culling, js_rast(pos, tri, size, culling, pad=False)
+    )
+    assert (want.tri_id >= 0).mean() > 0.3
+
+
 def test_soup_small_triangles():
     # 160 triangles of a few pixels: many slivers, many vertices near pixel centres.
     pos, tri = ref.random_soup(7, 160, SIZE, spread=2.0)
