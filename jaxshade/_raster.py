@@ -204,7 +204,7 @@ def _setup(pieces, ok, tri_index, size, tile, grid, classes):
         return ftab, jnp.stack([x0, y0, ntx, tri_index], axis=1), ntiles
     # Two classes: a piece whose box needs at most a third as many tiles twice as wide
     # takes those (a quarter of the pairs, each of 4x the pixels, for about as many
-    # tests: the rasterizer's time per test falls, 0.78-0.89x on the 1,280-triangle
+    # tests: rasterization takes 0.84-0.92x the time on the 1,280-triangle
     # sphere at 1024²); a small piece keeps its `tile`-wide tiles.
     btx, bty = (x1 - x0) // (2 * tile) + 1, (y1 - y0) // (2 * tile) + 1
     big = 3 * btx * bty <= ntx * nty
