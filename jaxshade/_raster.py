@@ -52,8 +52,8 @@ MAX_SIZE = 16384  # largest width or height accepted
 TILE = 4  # default side of the binning tiles, in pixels
 # Pixels per triangle (W * H / T, from the shapes) at and above which the rasterizer bins
 # a large piece into tiles twice as wide: a coarse mesh on a large image. Below it (every
-# fine mesh) there is one class and one loop, as a second loop costs compile time (+0.1 s
-# at the tests' XLA options) for no gain.
+# fine mesh) there is one class and one loop, as a second loop costs compile time
+# (+0.06-0.29 s at the tests' XLA options) and, on fine meshes, ran 1.09-1.17x slower.
 COARSE = 256
 
 
