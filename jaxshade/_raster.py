@@ -366,7 +366,7 @@ def rasterize(
       the triangles in order would with depth writes on (the nearest for less, the
       farthest for greater, the last drawn for equal / not_equal / always).
     - `tile`: side in pixels of the binning tiles (a performance knob); on a coarse mesh
-      (`W * H >= 256 * T`) large triangles use tiles twice as wide.
+      (`W * H >= COARSE * T`, `COARSE` = 256) large triangles use tiles twice as wide.
     - `chunk`: (triangle, tile) pairs processed per loop iteration (a memory knob).
 
     **Returns:** a [`Rast`][jaxshade.Rast] with `tri_id` (H, W) int32 (-1 = background), `bary`
