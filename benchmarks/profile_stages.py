@@ -5,8 +5,9 @@ jitted on its own and timed (minimum over `--rounds` calls, after two warm-up ca
 one process, on the benchmark's standard scene (`jaxshade._bench`: icosphere, camera,
 Lambert and cel-shading set-ups):
 
-- forward, Lambert: the vertex stage; the rasterizer's set-up (`_bin`: culling, near-plane
-  clipping, edge functions, tile counts, prefix sum); the whole rasterization (set-up plus
+- forward, Lambert: the vertex stage; the rasterizer's set-up of its first pass
+  (`_raster._triangles` and `_pass`: culling, near-plane test, edge functions, tile
+  counts, prefix sum); the whole rasterization (set-up plus
   the tile loop and its 64-bit scatter); the fragment stage (`_Draw.shade`); the whole
   `render`; and llvmpipe's frame for the same scene (draw + read-back), when moderngl is
   there;
@@ -61,13 +62,20 @@ def forward_stages(n_tri: int, size: int, rounds: int) -> dict[str, float]:
     vertex = jax.jit(lambda r: draw(r).clip)
     clip = vertex(rest)
     tri = jnp.asarray(rest[2])
-    setup_fn = jax.jit(lambda c: _raster._bin(c, tri, sz, "back", "less", _raster.TILE))
+    classes = 2 if sz[0] * sz[1] >= _raster.COARSE * tri.shape[0] else 1
+
+    def first_pass(c):  # the rasterizer's set-up of its first (usually only) pass
+        v, valid, near = _raster._triangles(c, tri, "back", "less")
+        return _raster._pass(v, valid, jnp.any(near), tri, jnp.int32(0), sz, _raster.TILE,
+                             classes)  # fmt: skip
+
+    setup_fn = jax.jit(first_pass)
     raster = jax.jit(lambda r: draw(r).raster()[0])
     tri_id = raster(rest)
     shade = jax.jit(lambda r, t: draw(r).shade(t)[0])
     out = {
         "vertex stage": _clock(lambda: vertex(rest), rounds),
-        "rasterizer set-up (_bin)": _clock(lambda: setup_fn(clip), rounds),
+        "rasterizer set-up (first pass)": _clock(lambda: setup_fn(clip), rounds),
         "rasterization (set-up + tile loop)": _clock(lambda: raster(rest), rounds),
         "fragment stage (shade)": _clock(lambda: shade(rest, tri_id), rounds),
         "render (all)": _clock(lambda: _render._render_jit(*args), rounds),

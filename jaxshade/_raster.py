@@ -28,10 +28,13 @@ starting at its top-left pixel (the blended compositor uses the image's grid of 
 instead; on a coarse mesh, `COARSE` or more pixels per triangle, a large triangle takes
 tiles twice as wide, in a second loop); the (triangle, tile) pairs are enumerated with a
 prefix sum and processed in fixed-size chunks by a `lax.while_loop` whose trip count is
-the number of pairs divided by the chunk size. Each chunk tests `tile**2` pixels per pair
-and scatter-mins a 64-bit (depth, triangle id) key into the depth buffer. The cost
-therefore grows with the pixels plus the covered triangle-tiles, never with pixels x
-triangles, and no triangle is ever dropped, however many land in one tile.
+the number of pairs divided by the chunk size. A frame in which some triangle reaches
+behind the near plane takes two such passes, the first and then the second pieces of
+the clipped triangles; any other frame takes one, of the triangles as they are. Each
+chunk tests `tile**2` pixels per pair and scatter-mins a 64-bit (depth, triangle id) key
+into the depth buffer. The cost therefore grows with the pixels plus the covered
+triangle-tiles, never with pixels x triangles, and no triangle is ever dropped, however
+many land in one tile.
 """
 
 from __future__ import annotations
@@ -108,13 +111,22 @@ def _check_pos_tri(pos, tri) -> None:
         raise ValueError(f"`tri` must hold integer vertex indices, got dtype {tri.dtype}")
 
 
-def _clip_near(v: jax.Array, idx: jax.Array):
+# For each inside pattern 4 in0 + 2 in1 + in2 of a triangle's vertices: its clipped
+# polygon's vertices among the candidates (v0, x01, v1, x12, v2, x20), 0 past the last,
+# and their number.
+_POLYGON = ((0, 0, 0, 0), (3, 4, 5, 0), (1, 2, 3, 0), (1, 2, 4, 5),
+            (0, 1, 5, 0), (0, 1, 3, 4), (0, 2, 3, 5), (0, 2, 4, 0))  # fmt: skip
+_POLYGON_SIZE = (0, 3, 3, 4, 3, 4, 4, 3)
+
+
+def _clip_near(v: jax.Array, idx: jax.Array, piece: jax.Array | None = None):
     """Clip triangles against the near plane z = -w (clip space) into <= 2 pieces each.
 
     v: (T, 3, 4) clip positions; idx: (T, 3) global vertex indices (used only to order
     each edge's endpoints canonically, so that two triangles sharing an edge compute
     bit-identical intersection points and stay watertight).
-    Returns pieces (2, T, 3, 4) and their validity (2, T).
+    Returns pieces (2, T, 3, 4) and their validity (2, T); with `piece` (a traced 0 or 1),
+    only that piece of each triangle: (T, 3, 4) and (T,).
     """
     d = v[..., 2] + v[..., 3]  # (T, 3) signed distance to the near plane; inside when >= 0
     inside = d >= 0
@@ -126,15 +138,18 @@ def _clip_near(v: jax.Array, idx: jax.Array):
     da, db = jnp.where(swap, dn, d), jnp.where(swap, d, dn)
     t = da / jnp.where(da == db, 1.0, da - db)
     cross = a + t[..., None] * (b - a)  # (T, 3, 4) edge / near-plane intersections
-    # Polygon candidates in order v0, x01, v1, x12, v2, x20 with their validity.
+    # Polygon candidates in order v0, x01, v1, x12, v2, x20; which of them are the
+    # polygon's (3 or 4) vertices, in that order, depends only on which vertices are
+    # inside: a table lookup (a per-triangle compaction took twice as long).
     pts = jnp.stack([v, cross], axis=2).reshape(-1, 6, 4)
-    ok = jnp.stack([inside, inside != inn], axis=2).reshape(-1, 6)
-    # Compact the (3 or 4) valid polygon vertices to the front, keeping their order.
-    rank = jnp.cumsum(ok, axis=1)  # (T, 6): 1-based rank of each valid candidate
-    src = jnp.argmax(rank[:, None, :] == jnp.arange(1, 5)[None, :, None], axis=2)  # (T, 4)
+    code = jnp.sum(inside * jnp.array([4, 2, 1]), axis=1)  # (T,) in 0..7
+    src = jnp.array(_POLYGON)[code]  # (T, 4)
     poly = jnp.take_along_axis(pts, src[..., None], axis=1)  # (T, 4, 4)
-    count = rank[:, -1]
-    pieces = poly[:, jnp.array([[0, 1, 2], [0, 2, 3]])]  # (T, 2, 3, 4): a fan
+    count = jnp.array(_POLYGON_SIZE)[code]
+    fan = jnp.array([[0, 1, 2], [0, 2, 3]])  # the polygon as a fan of <= 2 triangles
+    if piece is not None:
+        return poly[:, fan[piece]], jnp.where(piece == 0, count >= 3, count == 4)
+    pieces = poly[:, fan]  # (T, 2, 3, 4)
     return jnp.moveaxis(pieces, 1, 0), jnp.stack([count >= 3, count == 4])
 
 
@@ -453,7 +468,8 @@ def _raster_loop(statics, has_depth: bool, has_after: bool):
         rest = list(rest)
         depth = rest.pop(0) if has_depth else None
         after = rest.pop(0) if has_after else None
-        ftab, itab, bins = _bin(pos, tri, size, culling, depth_test, tile)
+        v, valid, near = _triangles(pos, tri, culling, depth_test)
+        classes = 2 if size[0] * size[1] >= COARSE * tri.shape[0] else 1
         with jax.enable_x64(True):
             empty = jnp.uint64(_EMPTY)
             pad = lambda a, fill: jnp.concatenate([a.reshape(-1), jnp.full((1,), fill, a.dtype)])
@@ -463,37 +479,47 @@ def _raster_loop(statics, has_depth: bool, has_after: bool):
                 None if after is None else pad(after, empty),
             )  # fmt: skip
 
+            def run(keys, tables):  # one while loop per tile class
+                ftab, itab, bins = tables
+                # Each class tests the same pixels per iteration; the depth buffer's min
+                # is order-free, so the classes (and the passes) may run one by one.
+                for side, starts, ends in bins:
+                    n = max(1, chunk * tile * tile // (side * side))
+
+                    def body(state, side=side, starts=starts, ends=ends, n=n):
+                        base, keys = state
+                        keys = _raster_chunk(keys, base, ftab, itab, starts, ends, size, side,
+                                             n, mode)  # fmt: skip
+                        return base + n, keys
+
+                    cond = lambda st, ends=ends: st[0] < ends[-1]
+                    _, keys = jax.lax.while_loop(cond, body, (jnp.int32(0), keys))
+                return keys
+
+            # One pass over the T triangles as they are, or two where some drawn one
+            # reaches behind the near plane (most frames have none): see `_pass`.
+            cut = jnp.any(near)
+
+            def tables(k):
+                with jax.enable_x64(False):  # as the rest of the set-up (32-bit indices)
+                    return _pass(v, valid, cut, tri, k, size, tile, classes)
+
+            n_pass = jnp.where(cut, 2, 1)
+            step = lambda st: (st[0] + 1, run(st[1], tables(st[0])))
             keys = jnp.full((size[0] * size[1] + 1,), empty, jnp.uint64)
-            # One loop per tile class, each testing the same pixels per iteration; the
-            # depth buffer's min is order-free, so the classes may run one after the other.
-            for side, starts, ends in bins:
-                n = max(1, chunk * tile * tile // (side * side))
-
-                def body(state, side=side, starts=starts, ends=ends, n=n):
-                    base, keys = state
-                    keys = _raster_chunk(keys, base, ftab, itab, starts, ends, size, side, n,
-                                         mode)  # fmt: skip
-                    return base + n, keys
-
-                cond = lambda st, ends=ends: st[0] < ends[-1]
-                _, keys = jax.lax.while_loop(cond, body, (jnp.int32(0), keys))
+            _, keys = jax.lax.while_loop(lambda st: st[0] < n_pass, step, (jnp.int32(0), keys))
             return keys[:-1]
 
     return jax.custom_batching.sequential_vmap(loop)
 
 
-def _bin(pos, tri, size, culling, depth_test, tile, grid=False):
-    """Cull, clip and set up triangles; enumerate their (piece, tile) pairs.
+def _triangles(pos, tri, culling, depth_test):
+    """Gather, cull and classify triangles, in clip space.
 
-    pos: (V, 4) clip positions; tri: (T, 3) int32 (T >= 1). Triangle t gives pieces t
-    and T + t (its second piece exists only where the near plane cuts it). With `grid`
-    (the compositor, which needs primitive submission order) pieces are interleaved
-    instead: 2t and 2t + 1. Returns the piece tables of `_setup` and, per tile class
-    (two when the image has `COARSE` pixels per triangle or more, else one), (tile side,
-    each piece's first pair (P,), each piece's end pair (P,)): a piece's [start, end)
-    pair range in that class's loop (empty where it uses the other class).
+    pos: (V, 4) clip positions; tri: (T, 3) int32. Returns v (T, 3, 4) their clip
+    positions, valid (T,) bool drawn (finite, not degenerate, not culled), near (T,) bool
+    drawn and reaching behind the near plane (some vertex with z < -w: to be clipped).
     """
-    n_tri = tri.shape[0]
     v = pos[jnp.clip(tri, 0, pos.shape[0] - 1)]  # (T, 3, 4)
     valid = jnp.all(jnp.isfinite(v), axis=(1, 2))
     det = _det3(v[..., jnp.array([0, 1, 3])])  # facing, clip space
@@ -504,28 +530,69 @@ def _bin(pos, tri, size, culling, depth_test, tile, grid=False):
         valid = valid & (det < 0)
     if depth_test == "never":
         valid = valid & False
-    # Near-plane clipping only when a drawn triangle reaches behind the near plane (clip
-    # space z < -w): most frames have none.
-    cut = jnp.any(valid & jnp.any(v[..., 2] + v[..., 3] < 0, axis=1))
+    return v, valid, valid & jnp.any(v[..., 2] + v[..., 3] < 0, axis=1)
+
+
+def _bins(pieces, ok, tri_index, size, tile, grid, classes):
+    """`_setup` of pieces (P, 3, 4) and, per tile class, (tile side, each piece's first
+    pair (P,), each piece's end pair (P,)): a piece's [start, end) pair range in that
+    class's loop (empty where it draws nothing or uses the other class)."""
+    ftab, itab, ntiles = _setup(pieces, ok, tri_index, size, tile, grid, classes)
+    ends = jnp.cumsum(ntiles, axis=1)
+    return ftab, itab, [(tile << k, ends[k] - ntiles[k], ends[k]) for k in range(len(ntiles))]
+
+
+def _pass(v, valid, cut, tri, k, size, tile, classes):
+    """The tables (`_bins`) of rasterization pass k (traced 0 or 1) of T pieces.
+
+    v: (T, 3, 4), valid: (T,) and tri: (T, 3) as from `_triangles`; cut: () bool, whether
+    some drawn triangle reaches behind the near plane. Without one there is one pass, of
+    the triangles as they are; with one, two: the first and then the second pieces of
+    every triangle clipped against the near plane (`_clip_near`).
+
+    Why not one pass of 2T pieces chosen by a `cond` (as `_bin`): that wrote 2T pieces
+    every frame and set up twice as many, 7 of the 42 ms of rasterization at 80k
+    triangles, 1024² (the whole frame: 0.86x the time with this).
+    """
+
+    def clipped():
+        pieces, ok = _clip_near(v, tri, k)  # piece k of each triangle: (T, 3, 4), (T,)
+        return pieces, ok & valid
+
+    pieces, ok = jax.lax.cond(cut, clipped, lambda: (v, valid))
+    return _bins(pieces, ok, jnp.arange(tri.shape[0], dtype=jnp.int32), size, tile, False,
+                 classes)  # fmt: skip
+
+
+def _bin(pos, tri, size, culling, depth_test, tile, grid=False):
+    """Cull, clip and set up every triangle in one table; enumerate its (piece, tile) pairs.
+
+    pos: (V, 4) clip positions; tri: (T, 3) int32 (T >= 1). Triangle t gives pieces t
+    and T + t (its second piece exists only where the near plane cuts it). With `grid`
+    (the compositor, which needs primitive submission order) pieces are interleaved
+    instead: 2t and 2t + 1. Returns what `_bins` returns, with one tile class under
+    `grid` and two when the image has `COARSE` pixels per triangle or more. (The depth
+    -buffered loop of `raster_keys` sets up its two passes itself.)
+    """
+    n_tri = tri.shape[0]
+    v, valid, near = _triangles(pos, tri, culling, depth_test)
     tri_index = jnp.arange(n_tri, dtype=jnp.int32)
     unclipped = lambda: (
         jnp.stack([v, jnp.zeros_like(v)]), jnp.stack([jnp.ones_like(valid), jnp.zeros_like(valid)])
     )  # piece 1 is the triangle itself; no piece 2  # fmt: skip
-    pieces, ok = jax.lax.cond(cut, lambda: _clip_near(v, tri), unclipped)  # (2, T, 3, 4)
-
-    # One set-up over all 2T pieces (a second piece that does not exist has ok False and
-    # no tiles): a `lax.map` over the two halves with a `lax.cond` skipping the second
-    # ran 2.7x slower at 80k triangles (24.9 -> 9.1 ms), and two copies of the set-up
-    # compile slower (+0.3 s) for no gain over this.
+    pieces, ok = jax.lax.cond(jnp.any(near), lambda: _clip_near(v, tri), unclipped)
     classes = 2 if not grid and size[0] * size[1] >= COARSE * n_tri else 1
-    ftab, itab, ntiles = _setup(pieces.reshape((2 * n_tri, 3, 4)), (ok & valid).reshape(-1),
-                                jnp.tile(tri_index, 2), size, tile, grid, classes)  # fmt: skip
-    if grid:  # interleaved: pieces t and T + t -> 2t and 2t + 1
-        ftab, itab, ntiles = (jnp.swapaxes(x.reshape(x.shape[:a] + (2, n_tri) + x.shape[a + 1:]),
-                                           a, a + 1).reshape(x.shape)
-                              for x, a in ((ftab, 0), (itab, 0), (ntiles, 1)))  # fmt: skip
+    ftab, itab, bins = _bins(pieces.reshape((2 * n_tri, 3, 4)), (ok & valid).reshape(-1),
+                             jnp.tile(tri_index, 2), size, tile, grid, classes)  # fmt: skip
+    if not grid:
+        return ftab, itab, bins
+    # Interleaved: pieces t and T + t -> 2t and 2t + 1.
+    inter = lambda x, a: jnp.swapaxes(x.reshape(x.shape[:a] + (2, n_tri) + x.shape[a + 1:]),
+                                      a, a + 1).reshape(x.shape)  # fmt: skip
+    ftab, itab = inter(ftab, 0), inter(itab, 0)
+    ntiles = inter(jnp.stack([e - s for _, s, e in bins]), 1)
     ends = jnp.cumsum(ntiles, axis=1)
-    return ftab, itab, [(tile << k, ends[k] - ntiles[k], ends[k]) for k in range(len(ntiles))]
+    return ftab, itab, [(tile, ends[0] - ntiles[0], ends[0])]
 
 
 def next_after(keys: jax.Array) -> jax.Array:

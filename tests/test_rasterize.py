@@ -133,9 +133,12 @@ def test_coarse_mesh_bins_large_triangles_in_wide_tiles(culling):
     size = (96, 96)
     pos, tri = ref.random_soup(5, 24, size, z_range=(-1.3, 1.0), spread=30.0)
     assert size[0] * size[1] >= _raster.COARSE * len(tri)
-    _, _, bins = jax.jit(lambda p: _raster._bin(p, jnp.asarray(tri), size, culling, "less", 4))(
-        jnp.asarray(pos)
-    )
+
+    def first_pass(p, t):  # the tables of the rasterizer's first pass (all first pieces)
+        v, valid, near = _raster._triangles(p, t, culling, "less")
+        return _raster._pass(v, valid, jnp.any(near), t, jnp.int32(0), size, 4, 2)
+
+    _, _, bins = jax.jit(first_pass)(jnp.asarray(pos), jnp.asarray(tri))
     assert [side for side, _, _ in bins] == [4, 8]
     pairs = [int(ends[-1]) for _, _, ends in bins]
     assert pairs[0] > 0 and pairs[1] > 0, pairs
