@@ -17,12 +17,15 @@ instead of faulted in again. The price: memory a call freed stays in the process
 resident size stays at its peak; the peak itself does not change), as JAX's GPU
 allocator keeps device memory.
 
-Why not by default: in 3 of about 20 benchmark-cell processes on the benchmark machine
-(and throughout one full benchmark run), the compile-heavy start of a process (first
-calls, `value_and_grad` and `jacfwd` compiles, the optimised tier compiling in the
-background) took 2-3x its CPU time with the setting (cel shading, 1,280 triangles,
-512²: 30 s instead of 11), never without it; the cause is not found yet (BENCHMARKS.md). It is for
-a long loop of large frames, a fit at 1024², where the saving repeats every call.
+Why not by default: the compile-heavy start of a process (first calls, `value_and_grad`
+and `jacfwd` compiles, the optimised tier compiling in the background) takes 15-25%
+longer with it (cel shading, 1,280 triangles, 512²: the `value_and_grad` compile
+10.2-12.8 s against 8.6-9.6 s in 5 of 5 alternating process pairs, with twice the system
+time). The likely cause is the one arena, which XLA's compiler threads all allocate
+from at once: without `M_ARENA_MAX` the compiles are as fast as glibc's defaults, but a block too
+large for a thread's own heap then gets a new heap that is unmapped again when freed,
+and a frame still faults in 3 of 4 processes (BENCHMARKS.md). It is for a long loop of
+large frames, a fit at 1024², where the saving repeats every call.
 
 It does nothing where `GLIBC_TUNABLES` sets a `glibc.malloc` tunable or a `MALLOC_*_`
 variable is set (the user's choice is kept), or without glibc (macOS, Windows, musl):
