@@ -472,14 +472,28 @@ class _Draw:
             dep = depth_at(jax.lax.stop_gradient(self.clip), self.tri, tri_id)
         return tri_id, dep, keys
 
-    def shade(self, tri_id):
-        """(rgba (H, W, 4), alive (H, W)) of the fragments of `tri_id` (0 where none).
+    def shade(self, tri_id, over=None):
+        """(rgba (H, W, 4), alive (H, W)) of the fragments of `tri_id` (0 where none);
+        with `over` (4,), a uniform target colour, rgba is that target with the covered
+        pixels written (`write`), composited chunk by chunk.
+
+        Why `over`: the chunks' stacked output is then the image itself, not a 16 MB
+        temporary at 1024² beside the target; at 80k triangles, 1024², that kept a frame's
+        XLA temporaries (41.8 MB) over glibc's 32 MB `mmap` ceiling, so every frame
+        page-faulted them afresh (10,705 faults; 31.7 MB and none with it).
 
         In chunks of `SHADE_CHUNK` pixels; a chunk that no triangle covers is skipped."""
         w_img, h_img = self.size
         covered = (tri_id >= 0).reshape(-1)
         t = jnp.where(covered, tri_id.reshape(-1), 0)
         n, c = t.shape[0], SHADE_CHUNK
+
+        def finish(rgba, alive, ck):
+            if over is None:
+                return jnp.where(ck[:, None], rgba, 0.0), jnp.where(ck, alive, 0.0)
+            dst = jnp.broadcast_to(over, rgba.shape)
+            return jnp.where(ck[:, None], self.write(rgba, dst), dst), jnp.where(ck, alive, 0.0)
+
         if n > c:  # in chunks of pixels: see SHADE_CHUNK
             m = -(-n // c)
             tp = jnp.concatenate([t, jnp.zeros((m * c - n,), t.dtype)]).reshape(m, c)
@@ -487,12 +501,12 @@ class _Draw:
 
             def chunk(a):
                 k, tk, ck = a
-                empty = lambda: (jnp.zeros((c, 4)), jnp.zeros((c,)))
+                empty = lambda: finish(jnp.zeros((c, 4)), jnp.zeros((c,)), ck)
                 # Pixel centres from the chunk's indices, not sliced from an (H*W, 2)
                 # table (80k triangles at 1024²: 6 ms to build and stack that table).
                 p = pixel_ndc_at(k * c + jnp.arange(c, dtype=jnp.int32), self.size)
                 # Skipped unless some batch member covers the chunk (jaxshade._members).
-                shade = lambda: self.shade_at(tk, p)
+                shade = lambda: finish(*self.shade_at(tk, p), ck)
                 return jax.lax.cond(any_member(ck), shade, empty)
 
             ks = jnp.arange(m, dtype=jnp.int32)
@@ -500,10 +514,8 @@ class _Draw:
             rgba, alive = rgba.reshape(-1, 4)[:n], alive.reshape(-1)[:n]
         else:
             p = pixel_ndc_at(jnp.arange(n, dtype=jnp.int32), self.size)
-            rgba, alive = self.shade_at(t, p)
-        rgba = jnp.where(covered[:, None], rgba, 0.0).reshape(h_img, w_img, 4)
-        alive = jnp.where(covered, alive, 0.0).reshape(h_img, w_img)
-        return rgba, alive
+            rgba, alive = finish(*self.shade_at(t, p), covered)
+        return rgba.reshape(h_img, w_img, 4), alive.reshape(h_img, w_img)
 
     def shade_at(self, t, p):
         """(rgba (N, 4), alive (N,)) of triangles t (N,) int32 (valid indices) at NDC
@@ -528,9 +540,10 @@ class _Draw:
         return jnp.where(mask, new, old)
 
 
-def draw_into(d: _Draw, color: jax.Array, depth: jax.Array | None):
+def draw_into(d: _Draw, color: jax.Array, depth: jax.Array | None, background=None):
     """Composite one draw into a target: (color (H, W, 4), depth (H, W)) -> new pair.
-    `depth` None is a cleared depth buffer (1.0 everywhere).
+    `depth` None is a cleared depth buffer (1.0 everywhere); `background` (4,), when
+    given, says that `color` is that one colour everywhere (a fresh target).
 
     Opaque draws without `kill` keep one fragment per pixel (chosen by the depth test).
     Draws that blend, or that kill fragments, are peeled into layers: blended fragments
@@ -547,9 +560,12 @@ def draw_into(d: _Draw, color: jax.Array, depth: jax.Array | None):
         # does: no depth buffer to gather per fragment.
         implied = cleared and st.depth_test in ("less", "less_equal", "not_equal", "always")
         tri_id, dep, _ = d.raster(depth=None if implied else depth)
-        rgba, _ = d.shade(tri_id)
         covered = (tri_id >= 0)[..., None]
-        out = jnp.where(covered, d.write(rgba, color), color)
+        if background is not None:  # `color` is that (4,) colour everywhere: see `shade`
+            out, _ = d.shade(tri_id, over=background)
+        else:
+            rgba, _ = d.shade(tri_id)
+            out = jnp.where(covered, d.write(rgba, color), color)
         if st.antialias != "off":  # "derivative": exact image, silhouette derivatives
             rast = Rast(tri_id, jnp.zeros(tri_id.shape + (3,)), dep)
             forward = "blend" if st.antialias == "blend" else "exact"
@@ -753,7 +769,7 @@ def _draw_image(prog, size, states, params, attrs, tri, cam, textures, bg, time,
     d = _Draw(prog, size, states, params, attrs, tri, cam, textures, time, xf, nbr)
     w_img, h_img = size
     color = jnp.broadcast_to(bg, (h_img, w_img, 4))
-    img, _ = draw_into(d, color, None)
+    img, _ = draw_into(d, color, None, background=jnp.asarray(bg, jnp.float32))
     return img
 
 

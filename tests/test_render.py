@@ -221,6 +221,26 @@ def test_missing_vertex_attribute_is_named():
         js.render(UVColor(), bare, CAM, (8, 8))
 
 
+@pytest.mark.parametrize("size", [(24, 24), (136, 132)])  # one shading chunk; several
+def test_covered_pixels_are_composited_over_the_background(size):
+    # A draw into a fresh target composites each shading chunk over the background
+    # itself (`_Draw.shade(..., over=)`): the image must be the flat colour where the
+    # rasterizer covers a pixel and the background elsewhere, and d(sum of the image) /
+    # d(background) the number of uncovered pixels in each channel (antialiasing off:
+    # no silhouette terms).
+    bg = jnp.array([0.1, 0.2, 0.3, 0.9])
+    f = lambda b: js.render(FLAT, SPHERE, CAM, size, background=b, antialias=False)
+    img = np.asarray(f(bg))
+    clip = np.c_[np.asarray(SPHERE.positions), np.ones(len(SPHERE.positions))]
+    clip = clip @ np.asarray(CAM.world_to_clip()).T
+    covered = np.asarray(js.rasterize(clip, SPHERE.triangles, size).tri_id) >= 0
+    assert 0.2 < covered.mean() < 0.8
+    want = np.where(covered[..., None], [1.0, 0.5, 0.25, 1.0], np.asarray(bg))
+    np.testing.assert_array_equal(img, want.astype(np.float32))
+    grad = jax.grad(lambda b: jnp.sum(f(b)))(bg)
+    np.testing.assert_allclose(grad, np.full(4, (~covered).sum()), rtol=1e-6)
+
+
 def test_empty_mesh_renders_background():
     empty = js.Mesh(np.zeros((0, 3)), np.zeros((0, 3), np.int32))
     img = js.render(FLAT, empty, CAM, (8, 8), background=(0.1, 0.2, 0.3, 1.0))
