@@ -62,7 +62,7 @@ def forward_stages(n_tri: int, size: int, rounds: int) -> dict[str, float]:
     vertex = jax.jit(lambda r: draw(r).clip)
     clip = vertex(rest)
     tri = jnp.asarray(rest[2])
-    classes = 2 if sz[0] * sz[1] >= _raster.COARSE * tri.shape[0] else 1
+    classes = _raster.tile_classes(sz, tri.shape[0])
 
     def first_pass(c):  # the rasterizer's set-up of its first (usually only) pass
         v, valid, near = _raster._triangles(c, tri, "back", "less")

@@ -131,7 +131,7 @@ def _clip_near(v: jax.Array, idx: jax.Array, piece: jax.Array | None = None):
     d = v[..., 2] + v[..., 3]  # (T, 3) signed distance to the near plane; inside when >= 0
     inside = d >= 0
     # Edge i runs from vertex i to vertex i+1; `a` is its endpoint of lower global index.
-    vn, dn, inn = (jnp.roll(x, -1, axis=1) for x in (v, d, inside))
+    vn, dn = jnp.roll(v, -1, axis=1), jnp.roll(d, -1, axis=1)
     swap = idx > jnp.roll(idx, -1, axis=1)
     a = jnp.where(swap[..., None], vn, v)
     b = jnp.where(swap[..., None], v, vn)
@@ -469,7 +469,7 @@ def _raster_loop(statics, has_depth: bool, has_after: bool):
         depth = rest.pop(0) if has_depth else None
         after = rest.pop(0) if has_after else None
         v, valid, near = _triangles(pos, tri, culling, depth_test)
-        classes = 2 if size[0] * size[1] >= COARSE * tri.shape[0] else 1
+        classes = tile_classes(size, tri.shape[0])
         with jax.enable_x64(True):
             empty = jnp.uint64(_EMPTY)
             pad = lambda a, fill: jnp.concatenate([a.reshape(-1), jnp.full((1,), fill, a.dtype)])
@@ -511,6 +511,12 @@ def _raster_loop(statics, has_depth: bool, has_after: bool):
             return keys[:-1]
 
     return jax.custom_batching.sequential_vmap(loop)
+
+
+def tile_classes(size, n_tri: int) -> int:
+    """How many tile classes the depth-buffered loop bins into: 2 on a coarse mesh (the
+    image has `COARSE` or more pixels per triangle, from the static shapes), else 1."""
+    return 2 if size[0] * size[1] >= COARSE * n_tri else 1
 
 
 def _triangles(pos, tri, culling, depth_test):
@@ -564,35 +570,29 @@ def _pass(v, valid, cut, tri, k, size, tile, classes):
                  classes)  # fmt: skip
 
 
-def _bin(pos, tri, size, culling, depth_test, tile, grid=False):
-    """Cull, clip and set up every triangle in one table; enumerate its (piece, tile) pairs.
+def _bin(pos, tri, size, culling, depth_test, tile):
+    """The blended compositor's binning: every triangle set up in one table, in
+    primitive submission order, on the image's grid of tiles (one class).
 
-    pos: (V, 4) clip positions; tri: (T, 3) int32 (T >= 1). Triangle t gives pieces t
-    and T + t (its second piece exists only where the near plane cuts it). With `grid`
-    (the compositor, which needs primitive submission order) pieces are interleaved
-    instead: 2t and 2t + 1. Returns what `_bins` returns, with one tile class under
-    `grid` and two when the image has `COARSE` pixels per triangle or more. (The depth
-    -buffered loop of `raster_keys` sets up its two passes itself.)
+    pos: (V, 4) clip positions; tri: (T, 3) int32 (T >= 1). Triangle t gives pieces 2t
+    and 2t + 1 (the second exists only where the near plane cuts it). Returns what
+    `_bins` returns. (The depth-buffered loop of `raster_keys` sets up its passes with
+    `_pass` instead.)
     """
     n_tri = tri.shape[0]
     v, valid, near = _triangles(pos, tri, culling, depth_test)
-    tri_index = jnp.arange(n_tri, dtype=jnp.int32)
     unclipped = lambda: (
         jnp.stack([v, jnp.zeros_like(v)]), jnp.stack([jnp.ones_like(valid), jnp.zeros_like(valid)])
     )  # piece 1 is the triangle itself; no piece 2  # fmt: skip
     pieces, ok = jax.lax.cond(jnp.any(near), lambda: _clip_near(v, tri), unclipped)
-    classes = 2 if not grid and size[0] * size[1] >= COARSE * n_tri else 1
-    ftab, itab, bins = _bins(pieces.reshape((2 * n_tri, 3, 4)), (ok & valid).reshape(-1),
-                             jnp.tile(tri_index, 2), size, tile, grid, classes)  # fmt: skip
-    if not grid:
-        return ftab, itab, bins
-    # Interleaved: pieces t and T + t -> 2t and 2t + 1.
+    tabs = _setup(pieces.reshape((2 * n_tri, 3, 4)), (ok & valid).reshape(-1),
+                  jnp.tile(jnp.arange(n_tri, dtype=jnp.int32), 2), size, tile, True, 1)  # fmt: skip
+    # Interleaved: pieces t and T + t -> 2t and 2t + 1 (axis 0 of the tables, 1 of ntiles).
     inter = lambda x, a: jnp.swapaxes(x.reshape(x.shape[:a] + (2, n_tri) + x.shape[a + 1:]),
                                       a, a + 1).reshape(x.shape)  # fmt: skip
-    ftab, itab = inter(ftab, 0), inter(itab, 0)
-    ntiles = inter(jnp.stack([e - s for _, s, e in bins]), 1)
-    ends = jnp.cumsum(ntiles, axis=1)
-    return ftab, itab, [(tile, ends[0] - ntiles[0], ends[0])]
+    ftab, itab, ntiles = inter(tabs[0], 0), inter(tabs[1], 0), inter(tabs[2], 1)
+    ends = jnp.cumsum(ntiles[0])
+    return ftab, itab, [(tile, ends - ntiles[0], ends)]
 
 
 def next_after(keys: jax.Array) -> jax.Array:

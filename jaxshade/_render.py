@@ -615,8 +615,7 @@ def _composite_tiles(d: _Draw, color, depth):
         return color
     flat = color.reshape(-1, 4)
     clip = jax.lax.stop_gradient(d.clip)
-    ftab, itab, [(_, starts, ends)] = _bin(clip, tri, d.size, st.culling, st.depth_test, TILE,
-                                           grid=True)  # fmt: skip
+    ftab, itab, [(_, starts, ends)] = _bin(clip, tri, d.size, st.culling, st.depth_test, TILE)
     mode = _Mode("none", "first", st.depth_test, jnp.concatenate([depth.reshape(-1), jnp.ones(1)]))
     off = jnp.arange(TILE * TILE, dtype=jnp.int32)
     mask = jnp.array(st.color_mask)
