@@ -1,6 +1,6 @@
-"""The opt-in heap setting made at import (jaxshade._heap, JAXSHADE_HEAP=1): a call's freed
-temporaries are reused by the next call instead of being mapped, page-faulted and zeroed
-again."""
+"""The heap setting made at import (jaxshade._heap, on by default, JAXSHADE_HEAP=0 turns it
+off): a call's freed temporaries are reused by the next call instead of being mapped,
+page-faulted and zeroed again."""
 
 import os
 import subprocess
@@ -20,37 +20,42 @@ import jax, jax.numpy as jnp
 import jaxshade
 barrier = jax.lax.optimization_barrier  # two 16 MB temporaries, each computed in full
 f = jax.jit(lambda x: barrier(jnp.sin(x))[::-1].sum() + barrier(jnp.cos(x)).sum())
-x = jnp.ones((1 << 22,))
+x = jnp.ones((int(sys.argv[2]),))
 faults = []
-for _ in range(48):
+for _ in range(int(sys.argv[3])):
     r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     f(x).block_until_ready()
     faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0)
-print(jaxshade._heap.STATUS, "|", sum(faults[16:]) / len(faults[16:]))  # a call's, on average
+late = faults[len(faults) // 3:]  # the calls after the first third
+print(jaxshade._heap.STATUS, "|", sum(late) / len(late))  # a call's, on average
 """
 
 PAGES = 2 * (1 << 24) // 4096  # the two temporaries' 4 KiB pages: faulted per call unkept
 
 
-def _probe(env: dict, when: str = "early") -> tuple[str, float]:
-    ours = ("JAXSHADE_HEAP", "GLIBC_TUNABLES")
+def _probe(env: dict, when: str = "early", n: int = 1 << 22, calls: int = 48) -> tuple[str, float]:
+    """(jaxshade._heap.STATUS, page faults of a call) in a fresh process whose function
+    has two temporaries of n float32 each (16 MB by default)."""
+    ours = ("JAXSHADE_HEAP", "GLIBC_TUNABLES", _heap._ASYNC_VAR)
     base = {k: v for k, v in os.environ.items() if k not in ours and not k.startswith("MALLOC_")}
-    out = subprocess.run([sys.executable, "-c", _PROBE, when], env={**base, **env},
-                         capture_output=True, text=True, timeout=120, check=True)  # fmt: skip
+    args = [sys.executable, "-c", _PROBE, when, str(n), str(calls)]
+    out = subprocess.run(args, env={**base, **env}, capture_output=True, text=True,
+                         timeout=120, check=True)  # fmt: skip
     status, faults = out.stdout.strip().rsplit("|", 1)
     return status.strip(), float(faults)
 
 
 @pytest.mark.skipif(_heap._glibc() is None, reason="the heap setting is glibc's (Linux)")
-@pytest.mark.parametrize("env, status", [({"JAXSHADE_HEAP": "1"}, "set"), ({}, "off")])
-def test_freed_temporaries_are_reused_when_asked(env, status):
-    # With JAXSHADE_HEAP=1 a call of a jitted function reuses its temporaries' pages, where
-    # glibc maps them afresh every call (by default: every page, every call). Not on every
-    # call at first: a small allocation can split the hole a call freed, and the next
-    # call's block then lands past it and grows the heap once more, until the heap has
-    # holes enough. On the 2-core machine, in 20 processes of this probe, 4 to 9 of the
-    # 48 calls faulted their block in, the last of them anywhere from the 6th call to the
-    # 48th; calls 16-47 faulted in 0 to 5 of 32. So this averages calls 16-47.
+@pytest.mark.parametrize("env, status", [({}, "set"), ({"JAXSHADE_HEAP": "0"}, "off")])
+def test_freed_temporaries_are_reused_by_default(env, status):
+    # By default a call of a jitted function reuses its temporaries' pages, where glibc's
+    # own defaults map them afresh every call (every page, every call). Not on every call
+    # at first: a small allocation can split the hole a call freed, and the next call's
+    # block then lands past it and grows the heap once more, until the heap has holes
+    # enough. On the 2-core machine, in 20 processes of this probe, 4 to 9 of the 48
+    # calls faulted their block in, the last of them anywhere from the 6th call to the
+    # 48th; calls 16-47 faulted in 0 to 5 of 32. So this averages calls 16-47 (the
+    # probe's last two thirds).
     got_status, faults = _probe(env)
     assert got_status.startswith(status)
     if status == "set":
@@ -61,13 +66,45 @@ def test_freed_temporaries_are_reused_when_asked(env, status):
 
 @pytest.mark.skipif(_heap._glibc() is None, reason="the heap setting is glibc's (Linux)")
 def test_a_late_import_says_the_setting_is_partial():
-    assert _probe({"JAXSHADE_HEAP": "1"}, "late")[0].startswith("partial")
+    assert _probe({}, "late")[0].startswith("partial")
+
+
+@pytest.mark.skipif(_heap._glibc() is None, reason="the heap setting is glibc's (Linux)")
+def test_a_block_over_a_thread_heap_is_kept_by_the_synchronous_dispatch():
+    # Two 40 MB temporaries: an 80 MB block, over the 64 MB a thread arena's heap holds.
+    # Run in the calling thread (the setting's synchronous dispatch), the main heap keeps
+    # it; run on one of XLA's threads (JAX's asynchronous dispatch, which a user's own
+    # JAX_CPU_ENABLE_ASYNC_DISPATCH=1 keeps, and says so), glibc maps it afresh every
+    # call even without `mmap` allowed. 20 calls: such a block settled by the 7th in 4
+    # processes of 4.
+    n = 10 << 20
+    pages = 2 * n * 4 // 4096
+    status, faults = _probe({}, n=n, calls=20)
+    assert status == "set" and faults < 0.4 * pages
+    status, faults = _probe({_heap._ASYNC_VAR: "1"}, n=n, calls=20)
+    assert status.startswith("partial") and _heap._ASYNC_VAR in status
+    assert faults > 0.9 * pages
+
+
+def test_jax_s_own_dispatch_variable_is_read_as_jax_reads_it(monkeypatch):
+    monkeypatch.setattr(_heap, "STATUS", _heap.STATUS)  # restored after the test
+    monkeypatch.setattr(_heap, "_glibc", lambda: lambda option, value: 1)  # a mallopt
+    monkeypatch.delenv("JAXSHADE_HEAP", raising=False)
+    monkeypatch.delenv("GLIBC_TUNABLES", raising=False)
+    for k in [k for k in os.environ if k.startswith("MALLOC_")]:
+        monkeypatch.delenv(k)
+    for value, status in (("1", "partial"), ("True", "partial"), ("false", "set"), ("0", "set")):
+        monkeypatch.setenv(_heap._ASYNC_VAR, value)
+        # set: this process's backends started long ago, so "partial" would say so
+        got = _heap.apply()
+        assert got.startswith(status) or (status == "set" and "backends" in got), (value, got)
+        assert (_heap._ASYNC_VAR in got) == (status == "partial"), (value, got)
 
 
 def test_malloc_options_of_the_users_own_are_kept(monkeypatch):
     # Checked before any mallopt call: nothing of the user's choice is overridden.
     monkeypatch.setattr(_heap, "STATUS", _heap.STATUS)  # restored after the test
-    monkeypatch.setenv("JAXSHADE_HEAP", "1")
+    monkeypatch.delenv("JAXSHADE_HEAP", raising=False)  # the default: on
     monkeypatch.setattr(_heap, "_glibc", lambda: pytest.fail("mallopt must not be called"))
     for env in ({"GLIBC_TUNABLES": "glibc.malloc.arena_max=2"}, {"MALLOC_ARENA_MAX": "2"}):
         with monkeypatch.context() as m:
@@ -79,7 +116,7 @@ def test_malloc_options_of_the_users_own_are_kept(monkeypatch):
 def test_without_glibc_nothing_is_called(monkeypatch):
     monkeypatch.setattr(_heap, "STATUS", _heap.STATUS)
     monkeypatch.setattr(_heap, "_glibc", lambda: None)
-    monkeypatch.setenv("JAXSHADE_HEAP", "1")
+    monkeypatch.delenv("JAXSHADE_HEAP", raising=False)
     monkeypatch.delenv("GLIBC_TUNABLES", raising=False)
     for k in [k for k in os.environ if k.startswith("MALLOC_")]:
         monkeypatch.delenv(k)
