@@ -18,9 +18,10 @@ the next call instead of faulted in again: that `value_and_grad` faults 0 pages 
 (BENCHMARKS.md has the frame times). A multi-device (sharded) program is dispatched as
 before (JAX's switch applies to single-device programs). The heap settles in steps: a
 small allocation can split the hole a call freed, so that the next call's block lands
-past it and grows the heap (faulting its pages in) once more; a probe of two 16 MB
-temporaries (tests/test_heap.py) faulted its block in on a few of 48 calls, the last of
-them anywhere from the 6th call to the 48th.
+past it and grows the heap (faulting its pages in) once more; with the earlier
+one-arena form (below), a probe of two 16 MB temporaries (tests/test_heap.py) faulted
+its block in on 4 to 9 of 48 calls, the last of them anywhere from the 6th call to the
+48th.
 
 The price: memory a call freed stays in the process (its resident size stays at its
 peak; the peak itself does not change), as JAX's GPU allocator keeps device memory; and

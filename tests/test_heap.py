@@ -30,7 +30,14 @@ late = faults[len(faults) // 3:]  # the calls after the first third
 print(jaxshade._heap.STATUS, "|", sum(late) / len(late))  # a call's, on average
 """
 
-PAGES = 2 * (1 << 24) // 4096  # the two temporaries' 4 KiB pages: faulted per call unkept
+
+def _pages(n: int) -> int:
+    """The 4 KiB pages of the probe's two temporaries of n float32: faulted per call
+    when they are not kept."""
+    return 2 * n * 4 // 4096
+
+
+PAGES = _pages(1 << 22)
 
 
 def _probe(env: dict, when: str = "early", n: int = 1 << 22, calls: int = 48) -> tuple[str, float]:
@@ -52,10 +59,10 @@ def test_freed_temporaries_are_reused_by_default(env, status):
     # own defaults map them afresh every call (every page, every call). Not on every call
     # at first: a small allocation can split the hole a call freed, and the next call's
     # block then lands past it and grows the heap once more, until the heap has holes
-    # enough. On the 2-core machine, in 20 processes of this probe, 4 to 9 of the 48
-    # calls faulted their block in, the last of them anywhere from the 6th call to the
-    # 48th; calls 16-47 faulted in 0 to 5 of 32. So this averages calls 16-47 (the
-    # probe's last two thirds).
+    # enough. On the 2-core machine, in 20 processes of this probe (measured with the
+    # setting's earlier one-arena form), 4 to 9 of the 48 calls faulted their block in,
+    # the last of them anywhere from the 6th call to the 48th; calls 16-47 faulted in 0
+    # to 5 of 32. So this averages calls 16-47 (the probe's last two thirds).
     got_status, faults = _probe(env)
     assert got_status.startswith(status)
     if status == "set":
@@ -78,7 +85,7 @@ def test_a_block_over_a_thread_heap_is_kept_by_the_synchronous_dispatch():
     # call even without `mmap` allowed. 20 calls: such a block settled by the 7th in 4
     # processes of 4.
     n = 10 << 20
-    pages = 2 * n * 4 // 4096
+    pages = _pages(n)
     status, faults = _probe({}, n=n, calls=20)
     assert status == "set" and faults < 0.4 * pages
     status, faults = _probe({_heap._ASYNC_VAR: "1"}, n=n, calls=20)
