@@ -19,7 +19,7 @@ if sys.argv[1] == "late":
 import jax, jax.numpy as jnp
 import jaxshade
 barrier = jax.lax.optimization_barrier  # two 16 MB temporaries, each computed in full
-f = jax.jit(lambda x: barrier(jnp.sin(x))[::-1].sum() + barrier(jnp.cos(x)).sum())
+f = jax.jit(lambda x: barrier(x * 2.0)[::-1].sum() + barrier(x + 1.0).sum())
 x = jnp.ones((int(sys.argv[2]),))
 faults = []
 for _ in range(int(sys.argv[3])):
