@@ -123,6 +123,14 @@ def _meshes(devices, n_views: int):
     return (mesh, None) if n_views > 1 else (None, mesh)
 
 
+def _forward(prog, names, scene_names, render_kwargs) -> str:
+    """The `antialias` mode of the fit's renders: the user's, else "derivative" when a
+    fitted variable can move geometry and "off" when none can (see `fit`)."""
+    if "antialias" in render_kwargs:
+        return antialias_mode(render_kwargs["antialias"])
+    return "derivative" if _scene.moves_geometry(prog, names, scene_names) else "off"
+
+
 def fit(
     shader,
     mesh,
@@ -229,7 +237,12 @@ def fit(
       on from the best.
       `res.start_losses` has their losses, `res.start_index` the one chosen.
     - `render_kwargs`: `textures`, `time`, `transform`, `culling`, `antialias`, passed
-      to `render`.
+      to `render`. Without `antialias`, the fit picks the forward: "derivative" (the
+      aliased image, silhouette derivatives) when a fitted variable can move geometry
+      (`fit._scene.moves_geometry`), else "off": silhouettes then stay put, and their
+      derivative would only spread colour derivatives across the outline, so "off" is
+      the exact derivative of the exact image, and about a forward cheaper.
+      `res.forward` says which ran.
 
     Scene variables (`fit._scene`): besides shader parameters, `params` may name
     "mesh.positions", "mesh.colors", "camera.eye", "camera.target", "camera.fov_y",
@@ -340,7 +353,7 @@ def fit(
         MAX_STEPS if max_steps is None else max_steps,
         channels,
         culling,
-        antialias_mode(render_kwargs.get("antialias", True)),
+        _forward(prog, names, scene.names, render_kwargs),
         supersample,
         bar,
         views_mesh=meshes[0],

@@ -72,8 +72,9 @@ class FitResult:
     - `start`: {name: value} of every shader parameter at the start (init over defaults).
     - `seconds`: wall time of the fit, compilation included.
     - `forward`: the image the loss compared, `render`'s `antialias` mode: "derivative"
-      (the default: the aliased image a GPU draws, the target's kind, with silhouette
-      derivatives), "blend" (antialiased images) or "off".
+      (the aliased image a GPU draws, the target's kind, with silhouette derivatives:
+      the default when a fitted variable can move geometry), "off" (the same image
+      without them: the default when none can) or "blend" (antialiased images).
     - `mesh`, `camera`, `transform`, `textures` (properties): the scene with the fitted
       scene variables put in (the given objects where none was fitted), ready for
       `render(shader, res.mesh, res.camera, size, res.all_params(), res.textures,

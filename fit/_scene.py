@@ -53,6 +53,7 @@ __all__ = [
     "SCENE_FIELDS",
     "Scene",
     "is_scene_name",
+    "moves_geometry",
     "pose_matrix",
     "rotation_matrix",
     "scene_bounds",
@@ -93,6 +94,25 @@ def is_scene_name(name: str) -> bool:
 def scene_names(textures: Sequence[str]) -> list[str]:
     """Every valid scene name for a shader that samples `textures` (names)."""
     return [*SCENE_FIELDS, *(f"texture.{t}" for t in textures)]
+
+
+def moves_geometry(prog, shader_names: Sequence[str], scene_names: Sequence[str]) -> bool:
+    """Whether fitting these variables can move a triangle on screen: a shader parameter
+    or a vertex attribute (`mesh.colors`) that the clip position depends on, or
+    `mesh.positions`, the camera or the model transform (textures are sampled per pixel
+    only). `fit` renders without the silhouette derivative when nothing fitted moves
+    geometry (see `fit`'s `render_kwargs`)."""
+    from jaxshade._compile import dependencies
+
+    deps = [prog.instrs[i] for i in dependencies(prog, (prog.position,))]
+    params = {canonical(ins.attrs[0]) for ins in deps if ins.op == "param"}
+    attributes = {ins.attrs[0] for ins in deps if ins.op == "attribute"}
+    for name in scene_names:
+        if name == "mesh.positions" or name.startswith(("camera.", "transform.")):
+            return True
+        if name == "mesh.colors" and attributes & {"RGB", "RGBA"}:
+            return True
+    return any(canonical(n) in params for n in shader_names)
 
 
 def split_names(

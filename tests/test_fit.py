@@ -95,11 +95,14 @@ def test_cel_round_trip_recovers_thickness_levels_light_and_ambient(monkeypatch)
     assert err["light_direction"] < 1.0, res.params
     assert err["ambient"] < 0.01, res.params
     assert res.history[-1] < 1e-3 * res.history[0]
+    assert res.forward == "derivative"  # thickness moves the outline's vertices
 
 
 def test_wireframe_round_trip_recovers_line_width():
     out = wireframe.round_trip(size=48)
     assert out["result"].success, out["result"].status
+    # The wire width moves no vertex: no silhouette derivative (fit's default forward).
+    assert out["result"].forward == "off"
     assert out["error"] < 0.03, out["result"].params
     # Marquardt's scaling (fit/_lm.py): at the float32 floor (1e-8 of the first loss) in 4
     # steps here; optimistix's own LM, whose first damping of 1 made the first steps short

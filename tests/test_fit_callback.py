@@ -30,7 +30,7 @@ class Bands(js.Shader):
         return self.float4(lam * 0.8 + 0.1, lam * 0.6 + 0.1, 0.3, 1.0)
 
 
-LR = 1.0
+LR = 2.0  # Adam on vertex colours: large enough that the loss rises again by step 3
 HIDDEN = {"levels": 5, "light_direction": (0.6, -1.0, -0.8)}
 SIZE = 24
 

@@ -11,10 +11,11 @@ import numpy as np
 import optax
 import pytest
 from jaxshade.fit import _firstorder, _scene  # pyright: ignore[reportMissingImports]
-from shaders import Flat
+from shaders import RGB, Flat
 
 import jaxshade as js
 from jaxshade import fit
+from jaxshade._shader import program_of
 
 
 class VertexColors(js.Shader):
@@ -59,6 +60,58 @@ def test_dotted_names_split_from_shader_parameters():
     )
     assert shader == ["color"]
     assert scene == ["mesh.positions", "texture.albedo", "camera.fov_y"]
+
+
+class _Displaced(js.Shader):
+    """Vertices pushed along their normal by a parameter; the colour from another
+    parameter, the vertex colours and a texture."""
+
+    def output_position(self):
+        self._rgb = self.get_vertex_attribute("RGB")
+        push = self.multiply(self.vertex_normal, self.param("push", 0.1))
+        return self.multiply4x4(self.add(self.vertex_position, self.float4(push, 0.0)),
+                                self.local_to_screen_matrix)  # fmt: skip
+
+    def output_color(self):
+        albedo = self.sample_texture("albedo", self.interpolate(self.vertex_uv), "nearest",
+                                     "none", "clamp")  # fmt: skip
+        rgb = self.interpolate(self._rgb)
+        return self.float4(self.multiply(self.add(rgb, albedo.rgb), self.param("gain", 1.0)), 1.0)
+
+
+@pytest.mark.parametrize(
+    "shader_names, scene_names, moves",
+    [
+        (["gain"], [], False),
+        (["gain"], ["texture.albedo", "mesh.colors"], False),
+        (["push"], [], True),
+        (["gain"], ["mesh.positions"], True),
+        ([], ["camera.fov_y"], True),
+        ([], ["transform.rotation"], True),
+    ],
+)
+def test_the_variables_that_move_geometry_are_read_from_the_graph(shader_names, scene_names,
+                                                                   moves):  # fmt: skip
+    # `fit` renders without the silhouette derivative unless one of them does.
+    prog = program_of(_Displaced())
+    assert _scene.moves_geometry(prog, shader_names, scene_names) is moves
+
+
+class _ColourPushed(js.Shader):
+    """Vertices moved by their own colours."""
+
+    def output_position(self):
+        rgb = self.get_vertex_attribute("RGB")
+        return self.multiply4x4(self.add(self.vertex_position, self.float4(rgb, 0.0)),
+                                self.local_to_screen_matrix)  # fmt: skip
+
+    def output_color(self):
+        return self.float4(1.0, 1.0, 1.0, 1.0)
+
+
+def test_vertex_colours_move_geometry_only_where_the_position_reads_them():
+    assert _scene.moves_geometry(program_of(RGB()), [], ["mesh.colors"]) is False
+    assert _scene.moves_geometry(program_of(_ColourPushed()), [], ["mesh.colors"]) is True
 
 
 @pytest.mark.parametrize(
