@@ -93,13 +93,20 @@ def test_a_block_over_a_thread_heap_is_kept_by_the_synchronous_dispatch():
     assert faults > 0.9 * pages
 
 
-def test_jax_s_own_dispatch_variable_is_read_as_jax_reads_it(monkeypatch):
-    monkeypatch.setattr(_heap, "STATUS", _heap.STATUS)  # restored after the test
-    monkeypatch.setattr(_heap, "_glibc", lambda: lambda option, value: 1)  # a mallopt
+def _defaults(monkeypatch, glibc) -> None:
+    """An in-process `_heap.apply()` as by default (no JAXSHADE_HEAP, no malloc options
+    of the user's own), with `glibc` standing in for `_heap._glibc`; `STATUS` is
+    restored after the test."""
+    monkeypatch.setattr(_heap, "STATUS", _heap.STATUS)
+    monkeypatch.setattr(_heap, "_glibc", glibc)
     monkeypatch.delenv("JAXSHADE_HEAP", raising=False)
     monkeypatch.delenv("GLIBC_TUNABLES", raising=False)
     for k in [k for k in os.environ if k.startswith("MALLOC_")]:
         monkeypatch.delenv(k)
+
+
+def test_jax_s_own_dispatch_variable_is_read_as_jax_reads_it(monkeypatch):
+    _defaults(monkeypatch, lambda: lambda option, value: 1)  # a mallopt that accepts
     for value, status in (("1", "partial"), ("True", "partial"), ("false", "set"), ("0", "set")):
         monkeypatch.setenv(_heap._ASYNC_VAR, value)
         # set: this process's backends started long ago, so "partial" would say so
@@ -110,9 +117,7 @@ def test_jax_s_own_dispatch_variable_is_read_as_jax_reads_it(monkeypatch):
 
 def test_malloc_options_of_the_users_own_are_kept(monkeypatch):
     # Checked before any mallopt call: nothing of the user's choice is overridden.
-    monkeypatch.setattr(_heap, "STATUS", _heap.STATUS)  # restored after the test
-    monkeypatch.delenv("JAXSHADE_HEAP", raising=False)  # the default: on
-    monkeypatch.setattr(_heap, "_glibc", lambda: pytest.fail("mallopt must not be called"))
+    _defaults(monkeypatch, lambda: pytest.fail("mallopt must not be called"))
     for env in ({"GLIBC_TUNABLES": "glibc.malloc.arena_max=2"}, {"MALLOC_ARENA_MAX": "2"}):
         with monkeypatch.context() as m:
             for k, v in env.items():
@@ -121,10 +126,5 @@ def test_malloc_options_of_the_users_own_are_kept(monkeypatch):
 
 
 def test_without_glibc_nothing_is_called(monkeypatch):
-    monkeypatch.setattr(_heap, "STATUS", _heap.STATUS)
-    monkeypatch.setattr(_heap, "_glibc", lambda: None)
-    monkeypatch.delenv("JAXSHADE_HEAP", raising=False)
-    monkeypatch.delenv("GLIBC_TUNABLES", raising=False)
-    for k in [k for k in os.environ if k.startswith("MALLOC_")]:
-        monkeypatch.delenv(k)
+    _defaults(monkeypatch, lambda: None)
     assert _heap.apply().startswith("unavailable")
