@@ -28,8 +28,10 @@ What is measured (see benchmarks/README.md for how to read the output):
   jacfwd/forward) are medians of the per-round ratios, i.e. of measurements taken seconds
   apart in the same process.
 
-* **Batch**: 8 cameras through one `jax.vmap` against 8 sequential `render` calls
-  (512², 20,480 triangles, Lambert), interleaved.
+* **Batch**: 8 views in one batch against 8 sequential `render` calls (512², 20,480
+  triangles), interleaved: `jax.vmap` over cameras and over a parameter (Lambert), over
+  time (waves), and `render_batch` over cameras and times (the batched path of `fit`'s
+  sharded views and `animate`).
 * **First call of every registered effect** at 512²: `FIRST_CALL_SAMPLES` fresh
   processes each, interleaved across effects; the table and the targets take the median.
 * **Linearity**: time(2T)/time(T) at fixed resolution (per doubling, from the 16x and 4x
@@ -520,39 +522,94 @@ def orbit_eyes(n: int) -> np.ndarray:
     return (d / np.linalg.norm(d, axis=1, keepdims=True) * camera_distance()).astype(np.float32)
 
 
-def worker_batch(spec: dict) -> dict:
-    """8 cameras through one `jax.vmap` against 8 sequential `render` calls."""
+# The batches of `worker_batch`, each against as many sequential `render` calls.
+BATCH_KINDS = ("cameras", "params", "times", "render_batch views", "render_batch times")
+
+
+def _batch_kinds(size: int, n_tri: int, n: int) -> dict[str, tuple[str, Callable, Callable]]:
+    """{kind: (label, batched call, n sequential calls)} for `worker_batch`: the views
+    differ by camera (Lambert), by a parameter (Lambert's light direction) or by time
+    (waves, whose vertices move with it); `render_batch` is the batched path `fit`'s
+    sharded views and `animate`'s batches run (`jaxshade._shard`)."""
     import jax
     import jax.numpy as jnp
 
     import jaxshade as js
+    from jaxshade import effects
+
+    mesh, lam, cam, wh = standard_mesh(n_tri), lambert_shader(), standard_camera(), (size, size)
+    waves = effects.get("waves")
+    eyes = jnp.asarray(orbit_eyes(n))
+    cams = [js.Camera.look_at(eye=tuple(np.asarray(e)), fov_y=FOV_Y) for e in eyes]
+    turn = np.arange(n, dtype=np.float32)
+    lights = jnp.asarray(np.asarray(LIGHT, np.float32)
+                         + 0.2 * np.stack([np.sin(turn), np.cos(turn), 0 * turn], 1))  # fmt: skip
+    times = jnp.asarray(np.linspace(0.0, 1.4, n, dtype=np.float32))
+
+    def at_eye(eye):
+        return js.render(lam, mesh, js.Camera.look_at(eye=eye, fov_y=FOV_Y), wh)
+
+    def lit(light):
+        return js.render(lam, mesh, cam, wh, params={"light_direction": light})
+
+    def at_time(t):
+        return js.render(waves, mesh, cam, wh, time=t)
+
+    views, lit_b, timed = (jax.jit(jax.vmap(f)) for f in (at_eye, lit, at_time))
+    seq_views = lambda: [js.render(lam, mesh, c, wh) for c in cams]
+    seq_times = lambda: [at_time(times[i]) for i in range(n)]
+    what = f"{n_tri} tris, {size}²"
+    return {
+        "cameras": (f"vmap over {n} cameras, Lambert, {what}", lambda: views(eyes), seq_views),
+        "params": (f"vmap over {n} light directions, Lambert, {what}", lambda: lit_b(lights),
+                   lambda: [lit(lights[i]) for i in range(n)]),
+        "times": (f"vmap over {n} times, waves, {what}", lambda: timed(times), seq_times),
+        "render_batch views": (
+            f"render_batch of {n} cameras, Lambert, {what}",
+            lambda: js.render_batch(lam, mesh, cameras=cams, size=wh), seq_views),
+        "render_batch times": (
+            f"render_batch of {n} times, waves, {what}",
+            lambda: js.render_batch(waves, mesh, camera=cam, times=list(np.asarray(times)),
+                                    size=wh), seq_times),
+    }  # fmt: skip
+
+
+def worker_batch(spec: dict) -> dict:
+    """8 views in one batch against 8 sequential `render` calls, for each of
+    `BATCH_KINDS` (or spec["kinds"]): first call, steady-state times interleaved over
+    every kind, the largest difference between the batch's images and the calls'.
+
+    The cameras' figures are also kept at the top level (`sequential_over_vmap`, ...),
+    as earlier runs wrote them."""
+    import jax
 
     size, n_tri, rounds, n = (int(spec[k]) for k in ("size", "triangles", "rounds", "batch"))
-    mesh = standard_mesh(n_tri)
-    shader = lambert_shader()
-    eyes = orbit_eyes(n)
-    cams = [js.Camera.look_at(eye=tuple(e), fov_y=FOV_Y) for e in eyes]
-
-    def one(eye):
-        return js.render(shader, mesh, js.Camera.look_at(eye=eye, fov_y=FOV_Y), (size, size))
-
-    batched = jax.jit(jax.vmap(one))
-    eyes_j = jnp.asarray(eyes)
-    res: dict[str, Any] = {"batch": n}
-    res["sequential_first_call_s"] = clock(lambda: js.render(shader, mesh, cams[0], (size, size)))
-    optimised(lambda: js.render(shader, mesh, cams[0], (size, size)))
-    res["vmap_first_call_s"] = clock(lambda: batched(eyes_j))
-    out = np.asarray(batched(eyes_j))
-    seq = [np.asarray(js.render(shader, mesh, c, (size, size))) for c in cams]
-    res["vmap_max_abs_diff"] = float(max(np.abs(out[i] - seq[i]).max() for i in range(n)))
-
-    fns = {
-        "vmap": lambda: batched(eyes_j),
-        "sequential": lambda: [js.render(shader, mesh, c, (size, size)) for c in cams],
-    }
+    kinds = _batch_kinds(size, n_tri, n)
+    chosen = [k for k in spec.get("kinds", BATCH_KINDS)]
+    res: dict[str, Any] = {"batch": n, "kinds": {}}
+    fns: dict[str, Callable[[], Any]] = {}
+    for kind in chosen:
+        label, batched, sequential = kinds[kind]
+        out: dict[str, Any] = {"label": label}
+        out["sequential_first_call_s"] = clock(lambda s=sequential: s()[0])
+        optimised(sequential)  # the calls' optimised executables (jaxshade._tiered)
+        out["first_call_s"] = clock(batched)
+        got = np.asarray(jax.device_get(batched()))
+        want = [np.asarray(x) for x in sequential()]
+        out["max_abs_diff"] = float(max(np.abs(got[i] - want[i]).max() for i in range(n)))
+        res["kinds"][kind] = out
+        fns[f"{kind}:batch"], fns[f"{kind}:sequential"] = batched, sequential
     samples = interleaved(fns, rounds)
-    res["times"] = {k: summary(v) for k, v in samples.items()}
-    res["sequential_over_vmap"] = paired_ratio(samples["sequential"], samples["vmap"])
+    for kind, out in res["kinds"].items():
+        b, s = samples[f"{kind}:batch"], samples[f"{kind}:sequential"]
+        out["times"] = {"batch": summary(b), "sequential": summary(s)}
+        out["sequential_over_batch"] = paired_ratio(s, b)
+    cams = res["kinds"].get("cameras")
+    if cams is not None:
+        res["times"] = {"vmap": cams["times"]["batch"], "sequential": cams["times"]["sequential"]}
+        res["sequential_over_vmap"] = cams["sequential_over_batch"]
+        res["vmap_first_call_s"] = cams["first_call_s"]
+        res["vmap_max_abs_diff"] = cams["max_abs_diff"]
     res["rss_mb"] = rss_mb()
     return res
 
@@ -1119,10 +1176,10 @@ def targets(results: dict) -> list[dict]:
         where = f"worst: {worst['effect']} {worst['triangles']} {worst['size']}²" if worst else ""
         add(name, f"<= {limit:g}x", v, limit, where)
     batch = results.get("batch") or {}
-    seq = batch.get("sequential_over_vmap")
+    ratio, where = worst_batch(batch)
     add(f"vmap of {batch.get('batch', 8)} views / as many sequential calls",
-        f"<= {TARGET_VMAP_OVER_SEQUENTIAL:g}x", 1.0 / seq if seq else None,
-        TARGET_VMAP_OVER_SEQUENTIAL)  # fmt: skip
+        f"<= {TARGET_VMAP_OVER_SEQUENTIAL:g}x", ratio, TARGET_VMAP_OVER_SEQUENTIAL,
+        f"worst: {where}" if where else "")  # fmt: skip
     # The first-call jobs' medians for the effects (cel shading among them); the table's
     # single sample for the benchmark's own Lambert shader.
     effects_timed = {f.get("effect") for f in results.get("first_calls", []) if "error" not in f}
@@ -1285,18 +1342,35 @@ def _batch_rows(results: dict) -> list[list[str]]:
         return []
     if "error" in b:
         return [["error: " + b["error"], "", "", "", "", ""]]
-    n = b["batch"]
-    vm, sq = _med(b, "vmap"), _med(b, "sequential")
+    kinds = b.get("kinds")
+    if not kinds:  # an earlier run's results: the cameras only
+        kinds = {"cameras": {
+            "label": f"{b['batch']} cameras, {b['triangles']} tris, {b['size']}²",
+            "times": {"batch": b["times"]["vmap"], "sequential": b["times"]["sequential"]},
+            "sequential_over_batch": b["sequential_over_vmap"],
+            "first_call_s": b["vmap_first_call_s"]}}  # fmt: skip
     return [
         [
-            f"{n} cameras, {b['triangles']} tris, {b['size']}²",
-            _ms(vm), _ms(sq), _x(b["sequential_over_vmap"]),
-            f"{b['vmap_first_call_s']:.2f}", f"{b['rss_mb']:.0f}",
+            k["label"], _ms(k["times"]["batch"]["median"]),
+            _ms(k["times"]["sequential"]["median"]), _x(k["sequential_over_batch"]),
+            f"{k['first_call_s']:.2f}", f"{b['rss_mb']:.0f}",
         ]
+        for k in kinds.values()
     ]  # fmt: skip
 
 
-BATCH_HEADER = ("batch", "vmap ms", "sequential ms", "seq/vmap", "vmap first s", "RSS MB")
+def worst_batch(batch: dict) -> tuple[float | None, str]:
+    """(the largest batch time / sequential time over the batch kinds, which kind)."""
+    kinds = batch.get("kinds") or {}
+    ratios = [(1.0 / k["sequential_over_batch"], k["label"]) for k in kinds.values()
+              if k.get("sequential_over_batch")]  # fmt: skip
+    if not ratios and batch.get("sequential_over_vmap"):
+        ratios = [(1.0 / batch["sequential_over_vmap"], "cameras")]
+    return max(ratios, default=(None, ""))
+
+
+BATCH_HEADER = ("batch", "batched ms", "sequential ms", "seq/batched", "batched first s",
+                "RSS MB")  # fmt: skip
 
 
 def _check_rows(results: dict) -> list[list[str]]:
@@ -1487,7 +1561,8 @@ def write_markdown(results: dict, path: str) -> None:
         "size (the GL peer implements Lambert only).",
     ]
     for title, header, rows in (
-        ("Batch (jax.vmap over cameras vs sequential calls)", BATCH_HEADER, _batch_rows(results)),
+        ("Batch (8 views in one batch vs 8 sequential calls)", BATCH_HEADER,
+         _batch_rows(results)),
         (f"First call of every effect ({FIRST_CALL_SAMPLES} fresh processes each, interleaved)",
          FIRST_HEADER, _first_rows(results)),
         ("Linearity (forward times)", LIN_HEADER, _lin_rows(results)),

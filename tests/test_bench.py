@@ -147,6 +147,12 @@ def _cell(effect, tris, size, fwd, **extra):
     }  # fmt: skip
 
 
+def _kind(label, batch, sequential, ratio):
+    times = {"batch": {"median": batch}, "sequential": {"median": sequential}}
+    return {"label": label, "times": times, "sequential_over_batch": ratio,
+            "first_call_s": 4.0}  # fmt: skip
+
+
 def _fake_results():
     cells = [
         _cell("lambert", 20480, 512, 0.050),
@@ -162,7 +168,9 @@ def _fake_results():
         "machine": _bench.machine_info(), "cells": cells,
         "batch": {"batch": 8, "triangles": 20480, "size": 512, "rss_mb": 700.0,
                   "times": {"vmap": {"median": 0.3}, "sequential": {"median": 0.4}},
-                  "sequential_over_vmap": 1.33, "vmap_first_call_s": 4.0},
+                  "sequential_over_vmap": 1.33, "vmap_first_call_s": 4.0,
+                  "kinds": {"cameras": _kind("8 cameras", 0.3, 0.4, 1.33),
+                            "times": _kind("8 times", 0.5, 0.45, 0.9)}},
         "first_calls": [{"effect": "waves", "size": 512, "mesh": "default (x)",
                          "first_call_s": 3.5, "second_call_s": 0.1},
                         {"effect": "portal", "size": 512, "first_call_s": 5.5,
@@ -195,10 +203,17 @@ def test_targets_and_linearity():
     assert status["first call, every multi-pass effect, 512²"] == "PASS"  # portal at 5.5 s
     assert status["forward Lambert / llvmpipe at 1,280 triangles"] == "MISS"  # 3.5x
     assert status["forward cel shading / Lambert, same mesh and size"] == "MISS"  # 1.8x
-    assert status["vmap of 8 views / as many sequential calls"] == "PASS"  # 1 / 1.33
+    # the worst batch kind: 8 times, 1 / 0.9 of its sequential calls (the cameras pass)
+    assert status["vmap of 8 views / as many sequential calls"] == "MISS"
     value = {t["target"]: t["value"] for t in res["targets"]}
+    where = {t["target"]: t["where"] for t in res["targets"]}
     assert value["forward cel shading / Lambert, same mesh and size"] == pytest.approx(1.8)
-    assert value["vmap of 8 views / as many sequential calls"] == pytest.approx(1 / 1.33)
+    assert value["vmap of 8 views / as many sequential calls"] == pytest.approx(1 / 0.9)
+    assert where["vmap of 8 views / as many sequential calls"] == "worst: 8 times"
+    del res["batch"]["kinds"]  # an earlier run's results: the cameras alone
+    batch = {t["target"]: t for t in _bench.targets(res)}
+    batch = batch["vmap of 8 views / as many sequential calls"]
+    assert batch["status"] == "PASS" and batch["value"] == pytest.approx(1 / 1.33)
     assert status["peak RSS at 80k, 1024², with gradients"] == "MISS"
     assert status["time(4P) / time(P), fixed triangles"] == "MISS"  # 4.44 > 4.4
 
@@ -239,6 +254,7 @@ def test_markdown_and_text_report(tmp_path):
                    "## Linearity", "## Adversarial", "subpixel", "error: boom", "a note",
                    "2024-01-01"):  # fmt: skip
         assert needle in text, needle
+    assert "| 8 times | 500.0 | 450.0 | 0.90 |" in text  # a row per batch kind
     report = _bench.format_report(res)
     assert "Targets" in report and "lambert" in report
     json.dumps(res)  # the results stay JSON-serialisable
