@@ -30,8 +30,8 @@ What is measured (see benchmarks/README.md for how to read the output):
 
 * **Batch**: 8 views in one batch against 8 sequential `render` calls (512², 20,480
   triangles), interleaved: `jax.vmap` over cameras and over a parameter (Lambert), over
-  time (waves), and `render_batch` over cameras and times (the batched path of `fit`'s
-  sharded views and `animate`).
+  time (waves), `render_batch` over cameras and times (the batched path of `fit`'s
+  sharded views and `animate`), and a `vmap` of `value_and_grad` over cameras.
 * **First call of every registered effect** at 512²: `FIRST_CALL_SAMPLES` fresh
   processes each, interleaved across effects; the table and the targets take the median.
 * **Linearity**: time(2T)/time(T) at fixed resolution (per doubling, from the 16x and 4x
@@ -523,14 +523,16 @@ def orbit_eyes(n: int) -> np.ndarray:
 
 
 # The batches of `worker_batch`, each against as many sequential `render` calls.
-BATCH_KINDS = ("cameras", "params", "times", "render_batch views", "render_batch times")
+BATCH_KINDS = ("cameras", "params", "times", "render_batch views", "render_batch times",
+               "value_and_grad cameras")  # fmt: skip
 
 
 def _batch_kinds(size: int, n_tri: int, n: int) -> dict[str, tuple[str, Callable, Callable]]:
     """{kind: (label, batched call, n sequential calls)} for `worker_batch`: the views
     differ by camera (Lambert), by a parameter (Lambert's light direction) or by time
     (waves, whose vertices move with it); `render_batch` is the batched path `fit`'s
-    sharded views and `animate`'s batches run (`jaxshade._shard`)."""
+    sharded views and `animate`'s batches run (`jaxshade._shard`); the last is a `vmap`
+    of `value_and_grad` (an image MSE, by the light direction) over the cameras."""
     import jax
     import jax.numpy as jnp
 
@@ -555,6 +557,14 @@ def _batch_kinds(size: int, n_tri: int, n: int) -> dict[str, tuple[str, Callable
     def at_time(t):
         return js.render(waves, mesh, cam, wh, time=t)
 
+    def loss(light, eye):
+        cam_e = js.Camera.look_at(eye=eye, fov_y=FOV_Y)
+        return jnp.mean(js.render(lam, mesh, cam_e, wh, params={"light_direction": light}) ** 2)
+
+    light = jnp.asarray(LIGHT, jnp.float32)
+    vg = jax.jit(jax.value_and_grad(loss))
+    vg_b = jax.jit(jax.vmap(jax.value_and_grad(loss), in_axes=(None, 0)))
+
     views, lit_b, timed = (jax.jit(jax.vmap(f)) for f in (at_eye, lit, at_time))
     seq_views = lambda: [js.render(lam, mesh, c, wh) for c in cams]
     seq_times = lambda: [at_time(times[i]) for i in range(n)]
@@ -571,6 +581,9 @@ def _batch_kinds(size: int, n_tri: int, n: int) -> dict[str, tuple[str, Callable
             f"render_batch of {n} times, waves, {what}",
             lambda: js.render_batch(waves, mesh, camera=cam, times=list(np.asarray(times)),
                                     size=wh), seq_times),
+        "value_and_grad cameras": (
+            f"vmap of value_and_grad over {n} cameras, Lambert, {what}",
+            lambda: vg_b(light, eyes)[1], lambda: [vg(light, e)[1] for e in eyes]),
     }  # fmt: skip
 
 
