@@ -898,9 +898,41 @@ def _render_impl(prog, size, states, params, attrs, tri, cam, textures, bg, time
                                                    time, xf, nbr)  # fmt: skip
 
 
+try:  # JAX's forward-mode and linearize tracers (private names; without them, the jit)
+    from jax._src.interpreters.ad import JVPTracer as _JVP, LinearizeTracer as _LIN
+
+    _DIFFERENTIATING: tuple[type, ...] = (_JVP, _LIN)
+except ImportError:  # pragma: no cover - depends on the JAX version
+    _DIFFERENTIATING = ()
+
+
+# The draw differentiated directly: the plain draw in a jit of its own, whose traced
+# program JAX then differentiates as a program (see `_render_traced`).
+_render_differentiated = jax.jit(_draw_image, static_argnums=(0, 1, 2))
+
+
+def _render_traced(*args):
+    """`render`'s draw called under a trace: `_render_impl`'s jit, or, when `grad`, `jvp`
+    or `jacfwd` differentiate it directly (a JVP or linearize tracer among its inputs),
+    the plain draw's (`_render_differentiated`).
+
+    Why: `_render_impl`'s custom JVP (`_member_by_member`, there for `vmap`) traces the
+    draw once for its value, and its rule traces it again in Python under `jax.jvp`;
+    the plain draw is traced once and JAX differentiates the traced program, which costs
+    less than our Python code's second run: cel shading's `value_and_grad` at 32², 2.40
+    -> 2.12 s of tracing, its `jacfwd` 3.28 -> 2.76 s, Lambert's `jacfwd` 1.75 -> 1.49 s
+    (the same program: equal values). Both stay jits, so a loss that renders several
+    views of one size traces the draw once."""
+    leaves = jax.tree.leaves(args[3:])
+    if _DIFFERENTIATING and any(isinstance(x, _DIFFERENTIATING) for x in leaves):
+        return _render_differentiated(*args)
+    return _render_jit.jit(*args)
+
+
 # Compiled in tiers on the CPU (a quick first compile, the optimised one in the
-# background from the second call on): see `jaxshade._tiered`.
-_render_jit = TieredJit(_render_impl, static_argnums=(0, 1, 2))
+# background from the second call on): see `jaxshade._tiered`. Under a trace,
+# `_render_traced`.
+_render_jit = TieredJit(_render_impl, static_argnums=(0, 1, 2), traced=_render_traced)
 
 
 def render(

@@ -86,18 +86,22 @@ class TieredJit:
 
     Called with concrete arrays (not under `jit`, `grad` or `vmap`) it keys its
     executables by the static arguments and the dynamic ones' tree, shapes and dtypes,
-    as `jax.jit` does; under a trace, or with tiers off, it is the plain `jax.jit`.
+    as `jax.jit` does; with tiers off, it is the plain `jax.jit`, and under a trace that
+    `jit` or, if given, `traced(*args)` (the caller's choice of what to trace).
     """
 
-    def __init__(self, fun, static_argnums: tuple[int, ...]):
+    def __init__(self, fun, static_argnums: tuple[int, ...], traced=None):
         self.jit = jax.jit(fun, static_argnums=static_argnums)
+        self.traced = traced
         self.static = frozenset(static_argnums)
         self.entries: dict[Any, _Entry] = {}
 
     def __call__(self, *args):
         dyn = [a for i, a in enumerate(args) if i not in self.static]
         leaves, tree = jax.tree_util.tree_flatten(dyn)
-        if not enabled() or any(isinstance(x, Tracer) for x in leaves):
+        if any(isinstance(x, Tracer) for x in leaves):
+            return self.jit(*args) if self.traced is None else self.traced(*args)
+        if not enabled():
             return self.jit(*args)
         try:
             sig = tuple((x.shape, x.dtype, getattr(x, "weak_type", False)) for x in leaves)
