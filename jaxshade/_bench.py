@@ -598,7 +598,10 @@ def worker_batch(spec: dict) -> dict:
 
     size, n_tri, rounds, n = (int(spec[k]) for k in ("size", "triangles", "rounds", "batch"))
     kinds = _batch_kinds(size, n_tri, n)
-    chosen = [k for k in spec.get("kinds", BATCH_KINDS)]
+    chosen = list(spec.get("kinds", BATCH_KINDS))
+    unknown = sorted(set(chosen) - set(kinds))
+    if unknown:
+        raise ValueError(f"unknown batch kinds {unknown}; valid: {', '.join(BATCH_KINDS)}")
     res: dict[str, Any] = {"batch": n, "kinds": {}}
     fns: dict[str, Callable[[], Any]] = {}
     for kind in chosen:

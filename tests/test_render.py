@@ -58,6 +58,29 @@ def test_new_parameter_value_never_retraces():
     assert _render.TRACES["render"] == before
 
 
+def test_a_differentiated_render_traces_its_draw_once():
+    # Under grad and jacfwd the draw is traced once (jaxshade._render._render_traced):
+    # before, the custom JVP that vmap needs traced it for its value and again in its
+    # rule. Both are jits: views of one size in one loss, and a later derivative of
+    # either mode at that size, reuse the trace. Lowered only: tracing is what is counted.
+    cams = [CAM, js.Camera.look_at(eye=(1.0, 0.5, 2.5))]
+
+    def traces(how, views, size):
+        def loss(a):
+            imgs = [js.render(LAMBERT, SPHERE, c, size, params={"ambient": a}) for c in views]
+            return sum(jnp.mean(img) for img in imgs)
+
+        before = _render.TRACES["render"]
+        jax.jit(how(loss) if how else loss).lower(0.3)
+        return _render.TRACES["render"] - before
+
+    assert traces(jax.grad, cams[:1], (20, 20)) == 1
+    assert traces(jax.jacfwd, cams[:1], (18, 18)) == 1
+    assert traces(jax.grad, cams, (14, 14)) == 1  # two views, one trace
+    assert traces(jax.jacfwd, cams, (20, 20)) == 0  # grad's trace at 20 x 20 serves
+    assert traces(None, cams, (16, 16)) == 1  # undifferentiated: the vmap-ready draw
+
+
 def test_vmap_over_params_equals_loop():
     ambients = jnp.array([0.0, 0.25, 0.5])
     batched = jax.vmap(lambda a: render({"ambient": a}))(ambients)
