@@ -1352,36 +1352,40 @@ def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     return "\n".join(lines)
 
 
+def _batch_kinds_of(b: dict) -> dict:
+    """The batch job's kinds; from an earlier run's results (the cameras only, at the top
+    level), that one kind."""
+    if b.get("kinds"):
+        return b["kinds"]
+    if not b.get("sequential_over_vmap"):
+        return {}
+    return {"cameras": {
+        "label": f"{b['batch']} cameras, {b['triangles']} tris, {b['size']}²",
+        "times": {"batch": b["times"]["vmap"], "sequential": b["times"]["sequential"]},
+        "sequential_over_batch": b["sequential_over_vmap"],
+        "first_call_s": b["vmap_first_call_s"]}}  # fmt: skip
+
+
 def _batch_rows(results: dict) -> list[list[str]]:
     b = results.get("batch")
     if not b:
         return []
     if "error" in b:
         return [["error: " + b["error"], "", "", "", "", ""]]
-    kinds = b.get("kinds")
-    if not kinds:  # an earlier run's results: the cameras only
-        kinds = {"cameras": {
-            "label": f"{b['batch']} cameras, {b['triangles']} tris, {b['size']}²",
-            "times": {"batch": b["times"]["vmap"], "sequential": b["times"]["sequential"]},
-            "sequential_over_batch": b["sequential_over_vmap"],
-            "first_call_s": b["vmap_first_call_s"]}}  # fmt: skip
     return [
         [
-            k["label"], _ms(k["times"]["batch"]["median"]),
-            _ms(k["times"]["sequential"]["median"]), _x(k["sequential_over_batch"]),
-            f"{k['first_call_s']:.2f}", f"{b['rss_mb']:.0f}",
+            k["label"], _ms(_med(k, "batch")), _ms(_med(k, "sequential")),
+            _x(k["sequential_over_batch"]), f"{k['first_call_s']:.2f}", f"{b['rss_mb']:.0f}",
         ]
-        for k in kinds.values()
+        for k in _batch_kinds_of(b).values()
     ]  # fmt: skip
 
 
 def worst_batch(batch: dict) -> tuple[float | None, str]:
     """(the largest batch time / sequential time over the batch kinds, which kind)."""
-    kinds = batch.get("kinds") or {}
-    ratios = [(1.0 / k["sequential_over_batch"], k["label"]) for k in kinds.values()
+    kinds = _batch_kinds_of(batch).values()
+    ratios = [(1.0 / k["sequential_over_batch"], k["label"]) for k in kinds
               if k.get("sequential_over_batch")]  # fmt: skip
-    if not ratios and batch.get("sequential_over_vmap"):
-        ratios = [(1.0 / batch["sequential_over_vmap"], "cameras")]
     return max(ratios, default=(None, ""))
 
 
