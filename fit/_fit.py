@@ -382,7 +382,7 @@ def fit(
             out = _run(sess, z, tf, ints, bnds, integer_search, _level_sizes(full, pyramid))
         z, tf, success, status, insensitive, known = out
         # The end check, when the last solve does not know its loss at full size.
-        loss = sess.jacobian(z, tf).loss if known is None else float(known)
+        loss = sess.full_loss(z, tf) if known is None else float(known)
     except _progress.Stopped:  # the callback returned True
         assert tracker is not None
         z, tf, success, status, insensitive, loss = _stopped(

@@ -141,7 +141,7 @@ def _full_loss(sess: _Session, solved, tf) -> float:
     """The loss at `solved.z` at full size (1 + k renders when the solve did not know it;
     then `solved.loss` holds it, so the end check reuses it)."""
     if solved.loss is None:
-        solved.loss = sess.jacobian(solved.z, tf).loss
+        solved.loss = sess.full_loss(solved.z, tf)
     return solved.loss
 
 

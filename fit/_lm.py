@@ -31,6 +31,9 @@ under `optimistix.least_squares` (or stepped by hand with `init`, `step`, `termi
   predicted reduction; a trial is accepted when rho > `accept`.
 - **An evaluated start can be handed in** (`seed`): a caller that has already computed
   the residuals and the Jacobian at y0 (to check the start) does not pay for them twice.
+  And the step computes that Jacobian itself (`probe`: after a first step has evaluated
+  y0, the next step only takes its k tangents), so such a caller needs no Jacobian
+  program beside the step: one compile of r's derivative, not two.
 
 It ends (`terminate`) after an accepted step that moves y by no more than
 atol + rtol |y| and r by no more than atol + rtol |r| (each in `norm`, as optimistix's
@@ -80,6 +83,7 @@ class _State(eqx.Module):
     tangents: jax.Array  # () int32: tangents (Jacobian columns) computed by the last step
     step_exact: jax.Array  # () bool: the last step was taken on an exact Jacobian
     accepted: jax.Array  # () bool: the last trial was accepted
+    probe: jax.Array  # () bool: the next step only computes the exact Jacobian (`probe`)
     terminate: jax.Array  # () bool
     result: optx.RESULTS
 
@@ -162,6 +166,7 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
             tangents=jnp.array(0, jnp.int32),
             step_exact=jnp.array(False),
             accepted=jnp.array(False),
+            probe=jnp.array(False),
             terminate=jnp.array(False),
             result=optx.RESULTS.successful,
         )
@@ -189,6 +194,14 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
             ),
         )
 
+    def probe(self, state: _State) -> _State:
+        """`state` (after a step has evaluated its point y) set so that the next step
+        only computes the exact Jacobian at y (its k tangents, from the linearisation
+        kept) and evaluates nothing: y, the residuals and the damping stay. What a caller
+        that wants r(y) and its Jacobian runs through the compiled step it already has
+        (`fit` checks its start so: one compile for the check and the solve)."""
+        return eqx.tree_at(lambda s: s.probe, state, jnp.array(True))
+
     def step(self, fn, y, args, options, state: _State, tags):
         del options, tags
         x, unravel = ravel_pytree(y)
@@ -205,13 +218,23 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         aug = jnp.concatenate([jac / s, jnp.sqrt(state.damping) * jnp.eye(k, dtype=jac.dtype)])
         q, rr = jnp.linalg.qr(aug)
         rhs = q.T @ jnp.concatenate([-state.residual, jnp.zeros((k,), jac.dtype)])
-        delta = jnp.where(state.first_step, 0.0, jax.scipy.linalg.solve_triangular(rr, rhs) / s)
+        still = state.first_step | state.probe  # no step: evaluate y, or only its Jacobian
+        delta = jnp.where(still, 0.0, jax.scipy.linalg.solve_triangular(rr, rhs) / s)
         delta = delta.astype(x.dtype)  # y keeps its dtype whatever the residuals'
-        # The trial: one evaluation (the forward pass of its linearisation).
+        # The trial: one evaluation (the forward pass of its linearisation); a probe
+        # evaluates nothing (its branch keeps the accepted point's values).
         x_eval = x + delta
-        r_eval, lin_eval, aux_eval = _linearise(fn, unravel(x_eval), args)
+        arrays, treedef = jax.tree_util.tree_flatten(eqx.filter(state.lin, eqx.is_array))
+
+        def evaluate():
+            r, lin, aux = _linearise(fn, unravel(x_eval), args)
+            return r, jax.tree_util.tree_leaves(eqx.filter(lin, eqx.is_array)), aux
+
+        keep = lambda: (state.residual, arrays, state.aux)  # noqa: E731
+        r_eval, leaves, aux_eval = jax.lax.cond(state.probe, keep, evaluate)
         lin_eval = eqx.combine(  # the jaxpr of `init`, so the state keeps one structure
-            eqx.filter(lin_eval, eqx.is_array), eqx.filter(state.lin, eqx.is_array, inverse=True)
+            jax.tree_util.tree_unflatten(treedef, leaves),
+            eqx.filter(state.lin, eqx.is_array, inverse=True),
         )
         loss = jnp.sum(state.residual**2)
         trial_loss = jnp.sum(r_eval**2)
@@ -228,7 +251,7 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         finite = jnp.isfinite(trial_loss)
         same = jnp.all(x_eval == x)
         gain = (predicted > 0) & (rho > self.accept)
-        accept = finite & (state.first_step | same | gain)
+        accept = ~state.probe & finite & (state.first_step | same | gain)
         broken = ~jnp.all(jnp.isfinite(x_eval)) | (state.first_step & ~finite)
         # Nielsen's damping update, kept within [_DAMPING_MIN, _DAMPING_MAX] so that it
         # neither underflows (zero columns need it > 0) nor overflows after many rejections.
@@ -240,8 +263,8 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         # A trial rejected on a secant Jacobian blames the model, not the step's length:
         # the damping stays, and the next step recomputes the Jacobian and tries again.
         blame_model = ~accept & ~exact
-        damping = jnp.where(blame_model, state.damping, damping)
-        nu = jnp.where(blame_model, state.nu, nu)
+        damping = jnp.where(blame_model | state.probe, state.damping, damping)
+        nu = jnp.where(blame_model | state.probe, state.nu, nu)
         # Termination: optimistix's Cauchy test (y and r both move by less than the
         # tolerances), on an accepted step after the first.
         step = x_eval - x  # delta as it is represented (0 for `same`): r_eval's step
@@ -277,6 +300,7 @@ class LevenbergMarquardt(optx.AbstractLeastSquaresSolver):
             tangents=jnp.where(need, k, 0).astype(jnp.int32),
             step_exact=exact & ~state.first_step,
             accepted=accept,
+            probe=jnp.array(False),
             terminate=done | broken,
             result=optx.RESULTS.where(broken, optx.RESULTS.nonfinite, optx.RESULTS.successful),
         )

@@ -11,8 +11,12 @@ structure reuse them) to drive the progress bar, keep the loss history and count
   a step its model predicted well (1 render) and a forward-mode Jacobian (1 + k
   renders) only after one it predicted badly, a rejected trial, or before it ends; the
   start check's Jacobian is handed in as its first point (`seed`), so the start is not
-  evaluated twice. It also ends, as converged, after `STALL_STEPS` trials in a row that
-  are rejected or gain no more than `rtol` (relative), once a step has lowered the loss.
+  evaluated twice. The start and end checks run through the solve's own compiled step
+  (`_Session.evaluate`: a first step, then a `probe` for the Jacobian), so a fit
+  compiles the render's derivative once, not twice (a first cel-shading fit at 48²:
+  18-19 s, not 26-27). It also ends, as converged, after `STALL_STEPS` trials in a row
+  that are rejected or gain no more than `rtol` (relative), once a step has lowered the
+  loss.
 - "bfgs": `optimistix.BFGS` on the loss, as `optimistix.minimise` runs it.
 - "nelder-mead": `optimistix.NelderMead` on the loss, the derivative-free baseline.
 - "adam": optax's Adam through `optimistix.OptaxMinimiser`, for many variables (a
@@ -28,8 +32,9 @@ of its point (a secant update costs nothing); a BFGS step 2; a Nelder-Mead step 
 reflection, then the expansion or contraction it leads to) plus k + 1 when it shrinks
 the simplex (its first step evaluates the k + 1 starting vertices). The start check (a
 Jacobian: 1 + k, at the first pyramid level; at full size too when a column is zero
-there), the end check (1 + k, when the last solve does not know its loss at full size)
-and the integer scans (1 per candidate) count too;
+there), the end check (when the last solve does not know its loss at full size: 1 for
+Levenberg-Marquardt, 1 + k for the others) and the integer scans (1 per candidate) count
+too;
 linear solves that reuse a Jacobian do not. k counts every component of z, frozen ones
 included (their tangents are computed, and are zero).
 
@@ -161,6 +166,12 @@ def _solver_step(solver, fn, y, data, dynamic, static):
     return y, dynamic, _state_loss(state), _trial_finite(state)
 
 
+_evaluate_step = _solver_step
+"""The same compiled step, under a second name: the start and end checks of a
+Levenberg-Marquardt fit evaluate through it (`_Session.evaluate`), so that one compile
+serves the checks and the solve (tests that stand in for `_solver_step` leave it)."""
+
+
 @eqx.filter_jit
 def _solver_terminate(solver, fn, y, data, dynamic, static):
     state = eqx.combine(dynamic, static)
@@ -198,11 +209,15 @@ def _trial_finite(state) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
+def _make_lm(rtol: float, atol: float) -> LevenbergMarquardt:
+    return LevenbergMarquardt(
+        rtol=rtol, atol=atol, tau=_LM_TAU, shrink=_LM_SHRINK, broyden=_LM_BROYDEN
+    )
+
+
 def _make_solver(name: str, rtol: float, atol: float):
     if name == "levenberg-marquardt":
-        return LevenbergMarquardt(
-            rtol=rtol, atol=atol, tau=_LM_TAU, shrink=_LM_SHRINK, broyden=_LM_BROYDEN
-        )
+        return _make_lm(rtol, atol)
     if name == "bfgs":
         return optx.BFGS(rtol=rtol, atol=atol)
     return optx.NelderMead(rtol=rtol, atol=atol)
@@ -344,8 +359,18 @@ class _Session:
 
     def loss(self, z, tf) -> float:
         """The loss at z at full size: one render (no derivative)."""
+        if self.solver == "levenberg-marquardt":
+            return self.evaluate(z, tf, None, jacobian=False).loss
         self.renders += 1
         return float(_loss_at(self.problem(), jnp.asarray(z), self.data(self.full, tf)))
+
+    def full_loss(self, z, tf) -> float:
+        """The loss at z at full size, through a program the fit has compiled already:
+        Levenberg-Marquardt's step (one render), else the start check's Jacobian (1 + k
+        renders; a loss-only program would be one more compile)."""
+        if self.solver == "levenberg-marquardt":
+            return self.loss(z, tf)
+        return self.jacobian(z, tf).loss
 
     def problem(self) -> _Problem:
         return _Problem(self.prog, self.packing, tuple(self.full), *self.statics, scene=self.scene)
@@ -369,12 +394,50 @@ class _Session:
         )
 
     def jacobian(self, z, tf, size=None) -> _Start:
-        """The residuals and Jacobian at z at pyramid level `size` (full size: None)."""
+        """The residuals and Jacobian at z at pyramid level `size` (full size: None):
+        1 + k renders."""
+        if self.solver == "levenberg-marquardt":
+            return self.evaluate(z, tf, size, jacobian=True)
         size = self.full if size is None else tuple(size)
         r, jac = _jacobian(self.problem(), jnp.asarray(z), self.data(size, tf))
         self.renders += 1 + self.packing.size
         r, jac = np.asarray(r), np.asarray(jac)
         return _Start(np.asarray(z), size, float(np.sum(np.square(r, dtype=np.float64))), r, jac)
+
+    def _lm(self, size, tf):
+        """(solver, residual function, data, residuals' struct) of a Levenberg-Marquardt
+        solve at pyramid level `size`."""
+        problem, data, solver = self.problem(), self.data(size, tf), _make_lm(self.rtol, self.atol)
+        n = sum(int(np.prod(v.target.shape)) for v in data.views)
+        return solver, _ResidualFn(problem), data, jax.ShapeDtypeStruct((n,), jnp.float32)
+
+    def evaluate(self, z, tf, size=None, jacobian: bool = True) -> _Start:
+        """Levenberg-Marquardt: the residuals at z at pyramid level `size` (full size:
+        None), and with `jacobian` their Jacobian, through the solve's own compiled step
+        (`_evaluate_step`): a first step evaluates z (one render), a probe then takes its
+        k tangents (`LevenbergMarquardt.probe`). A separate Jacobian program would cost a
+        second compile of the render's derivative (cel shading at 48²: 3-4 s of a 17 s
+        first fit). Where r(z) is not finite, the loss is that value and the Jacobian NaN."""
+        size = self.full if size is None else tuple(size)
+        solver, fn, data, f_struct = self._lm(size, tf)
+        y = jnp.asarray(np.asarray(z, np.float32))
+        state = _solver_init(solver, fn, y, data, f_struct)
+        dynamic, static = eqx.partition(state, eqx.is_array)
+        _, dynamic, _, _ = _evaluate_step(solver, fn, y, data, dynamic, static)
+        self.renders += 1
+        k = self.packing.size
+        if not bool(dynamic.accepted):  # r(z) not finite: nothing to differentiate
+            n = int(f_struct.shape[0])
+            loss = float(dynamic.trial_loss)
+            nan = np.full((n,), np.nan, np.float32)
+            return _Start(np.asarray(z), size, loss, nan, np.full((n, k), np.nan, np.float32))
+        if jacobian:
+            dynamic = solver.probe(dynamic)
+            _, dynamic, _, _ = _evaluate_step(solver, fn, y, data, dynamic, static)
+            self.renders += k
+        r, jac = np.asarray(dynamic.residual), np.asarray(dynamic.jac)
+        loss = float(np.sum(np.square(r, dtype=np.float64)))
+        return _Start(np.asarray(z), size, loss, r, jac if jacobian else np.zeros((0, k)))
 
     def scan(self, z, tf, name: str, values: np.ndarray, size=None) -> np.ndarray:
         """Loss (m,) at pyramid level `size` (full size: None) for each of the m `values`
@@ -429,22 +492,19 @@ class _Session:
         loss: at the loss's float32 floor its damping otherwise grows through many
         rejected trials before the tolerance test passes. `start` (Levenberg-Marquardt):
         the residuals and Jacobian at z0 at this level, so its first step is a step."""
-        problem, data, k = self.problem(), self.data(size, tf), self.packing.size
-        solver = _make_solver(self.solver, self.rtol, self.atol)
-        lm = isinstance(solver, LevenbergMarquardt)
+        k, lm = self.packing.size, self.solver == "levenberg-marquardt"
         if lm:
-            fn = _ResidualFn(problem)
-            n = sum(int(np.prod(v.target.shape)) for v in data.views)
-            f_struct = jax.ShapeDtypeStruct((n,), jnp.float32)
+            solver, fn, data, f_struct = self._lm(size, tf)
         else:
-            fn = _LossFn(problem)
-            f_struct = jax.ShapeDtypeStruct((), jnp.float32)
+            problem, data = self.problem(), self.data(size, tf)
+            solver = _make_solver(self.solver, self.rtol, self.atol)
+            fn, f_struct = _LossFn(problem), jax.ShapeDtypeStruct((), jnp.float32)
         y = jnp.asarray(np.asarray(z0, np.float32))
         if self.solver == "nelder-mead":
             y = tuple(y)
         state = _solver_init(solver, fn, y, data, f_struct)
         prev, loss = math.inf, None  # loss: at the accepted point, once known
-        if lm and start is not None and start.matches(z0, size):
+        if isinstance(solver, LevenbergMarquardt) and start is not None and start.matches(z0, size):
             state, prev = solver.seed(state, start.residual, start.jac), start.loss
             loss = prev
         dynamic, static = eqx.partition(state, eqx.is_array)

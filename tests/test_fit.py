@@ -2,9 +2,9 @@
 error message, non-finite and insensitive cases, the report PNG, the CLI, and Nelder-Mead
 against Levenberg-Marquardt.
 
-CPU-sized: images <= 48 x 48. Most of the time is XLA compiling each fit's three
-programs (start check, solver init, solver step); tests that share a structure share
-them.
+CPU-sized: images <= 48 x 48. Most of the time is XLA compiling each fit's programs
+(solver init, solver step, which the start and end checks run too; integer scans);
+tests that share a structure share them.
 """
 
 import numpy as np
@@ -201,6 +201,27 @@ def test_a_new_start_reuses_the_compiled_fit(probe_result):
     res = probe_fit(gain=2.0, color=(0.9, 0.1, 0.4))
     assert res.success, res.status
     assert js._render.TRACES == before  # no retrace of the render for new values
+
+
+def test_the_start_check_runs_through_the_solvers_own_step(monkeypatch):
+    """Levenberg-Marquardt's start check (r and its Jacobian at the start) runs through
+    the solve's compiled step, a first step then a probe, not through a Jacobian program
+    of its own (one compile of the render's derivative less per fit); it costs 1 + k
+    renders and seeds the first step."""
+    monkeypatch.setattr(_solve, "_jacobian", lambda *a: pytest.fail("a Jacobian program ran"))
+    probes, step = [], _solve._evaluate_step
+
+    def spy(*args):
+        probes.append(bool(args[4].probe))
+        return step(*args)
+
+    monkeypatch.setattr(_solve, "_evaluate_step", spy)
+    res = fit.fit(PROBE, QUAD, None, PROBE_TARGET, params=["color"], pyramid=1,
+                  init={"color": (0.9, 0.1, 0.8), "gain": 1.0}, progress=False)  # fmt: skip
+    assert res.success and res.loss < 1e-10, res.status
+    np.testing.assert_allclose(res.params["color"], (0.2, 0.6, 0.3), atol=1e-4)
+    assert probes == [False, True]  # evaluated, then its tangents; the solve's loss is known
+    assert res.render_counts[0] == 1 + 3 and res.history[0] > 0.01  # the start: 1 + k
 
 
 def test_several_views_and_times_with_a_mask_and_a_pyramid():

@@ -124,6 +124,40 @@ def test_a_seeded_start_skips_its_evaluation():
         solver.seed(state, r0[:3], jnp.zeros((40, 3)))
 
 
+def test_a_probe_computes_the_jacobian_and_evaluates_nothing():
+    """A first step evaluates y0; a probe then takes the exact Jacobian there (its k
+    tangents) and nothing else: y, the residuals, the damping and the trial stay, and
+    the next step is the one a plain run takes (the probe's Jacobian is used, not
+    recomputed)."""
+    solver = LevenbergMarquardt(rtol=1e-8, atol=1e-10)
+    y0 = jnp.array([1.0, -0.5, 0.0])
+    plain, _ = run_by_hand(solver, residuals, y0, 3)
+    evaluated, _ = run_by_hand(solver, residuals, y0, 1)
+    calls = []
+
+    def counted(p, args):  # counts the evaluations that run (a callback in the program)
+        jax.debug.callback(lambda: calls.append(1))
+        return residuals(p, args)
+
+    step = eqx.filter_jit(lambda y, s: solver.step(counted, y, None, {}, s, frozenset())[:2])
+    step(y0, evaluated[0])  # a plain step evaluates its trial...
+    assert len(calls) == 1
+    y1, probed = step(y0, solver.probe(evaluated[0]))  # ...a probe, through its branch, not
+    assert len(calls) == 1
+    np.testing.assert_array_equal(y1, y0)
+    np.testing.assert_array_equal(probed.residual, evaluated[0].residual)
+    np.testing.assert_array_equal(probed.y_eval, y0)
+    assert float(probed.damping) == float(evaluated[0].damping) and not bool(probed.probe)
+    assert int(probed.tangents) == 3 and bool(probed.exact) and not bool(probed.refresh)
+    assert not bool(probed.accepted) and not bool(probed.terminate)
+    np.testing.assert_allclose(probed.jac, jacobian(y0), rtol=1e-5, atol=1e-6)
+    assert float(probed.trial_loss) == float(evaluated[0].trial_loss)
+    # The step after the probe is the plain run's second step: no tangents computed.
+    nxt, _ = run_by_hand(solver, residuals, y0, 1, state=probed)
+    np.testing.assert_allclose(nxt[0].y_eval, plain[1].y_eval, rtol=1e-6)
+    assert int(nxt[0].tangents) == 0
+
+
 def test_a_trial_out_of_the_domain_is_rejected_and_the_solve_recovers():
     """sqrt(p0 - 0.5) - 0.2: from p0 = 2 the first (near Gauss-Newton) step lands below
     0.5, a NaN loss; it is rejected like a poor trial and the damped steps reach 0.54."""
