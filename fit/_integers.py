@@ -138,8 +138,8 @@ values (`_retry_values`)."""
 
 
 def _full_loss(sess: _Session, solved, tf) -> float:
-    """The loss at `solved.z` at full size (1 + k renders when the solve did not know it;
-    then `solved.loss` holds it, so the end check reuses it)."""
+    """The loss at `solved.z` at full size (`_Session.full_loss`, when the solve did not
+    know it; then `solved.loss` holds it, so the end check reuses it)."""
     if solved.loss is None:
         solved.loss = sess.full_loss(solved.z, tf)
     return solved.loss

@@ -51,34 +51,38 @@ if "jax" in sys.modules and os.environ.get("JAX_COMPILATION_CACHE_DIR"):  # impo
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
-# The longest files first (measured; others keep their order after them): `--dist
-# loadfile` hands a worker one file at a time, so a long file started last would keep one
-# worker busy while the other has finished. Order within a file is unchanged.
+# The files of 8 s or more, longest first (measured 2026-12-24; the others keep their
+# order after them): `--dist loadfile` hands a worker one file at a time, so a long file
+# started last would keep one worker busy while the other has finished. Order within a
+# file is unchanged.
 LONGEST_FIRST = (
     "test_gradients.py",
     "test_fit.py",
     "test_shard.py",
-    "test_lab_waves_browser.py",
-    "test_glsl.py",
-    "test_examples.py",
     "test_render.py",
     "test_lab_browser.py",
-    "test_composite.py",
-    "test_fit_scene.py",
-    "test_fit_starts.py",
+    "test_lab_waves_browser.py",
     "test_states.py",
+    "test_examples.py",
+    "test_antialias.py",
     "test_effects_seed2.py",
+    "test_fit_starts.py",
+    "test_composite.py",
+    "test_heap.py",
     "test_lab.py",
-    "test_fit_callback.py",
-    "test_fit_success.py",
-    "test_effects.py",
-    "test_rasterize.py",
-    "test_lm.py",
+    "test_fit_scene.py",
     "test_share.py",
-    "test_readme.py",
+    "test_glsl.py",
+    "test_rasterize.py",
+    "test_fit_success.py",
+    "test_tiered.py",
+    "test_effects.py",
+    "test_lm.py",
+    "test_fit_callback.py",
     "test_meshio.py",
+    "test_texture.py",
     "test_gl_default.py",
-    "test_cli.py",
+    "test_shaderfile.py",
 )
 
 
