@@ -96,8 +96,10 @@ class _Data(eqx.Module):
     tf: Transform
     mesh: _MeshData
     views: tuple[_View, ...]
-    down_y: jax.Array  # (H, H) float32: the level's row box filter, zero rows beyond it
-    down_x: jax.Array  # (W, W) float32: the level's column box filter, likewise
+    down_y: jax.Array  # (max(1, H // 2), H) float32: a coarse level's row box filter,
+    # zero rows beyond it (`_level_filters`; zeros at full size)
+    down_x: jax.Array  # (max(1, W // 2), W) float32: its column box filter, likewise
+    full: jax.Array  # () bool: the level is the full size (no filter)
     textures: dict[str, jax.Array]
     background: jax.Array
     transform: jax.Array | None
@@ -175,13 +177,24 @@ class _Problem(eqx.Module):
     def residuals(self, z: jax.Array, data: _Data) -> jax.Array:
         """(n,) float32 weighted residuals; their sum of squares is the loss.
 
-        Each (H, W) render is box-filtered to the level's size (the top-left block of
-        an (H, W) array; the identity at full size) before it is compared."""
+        At a coarse level each (H, W) render is box-filtered to the level's size (the
+        top-left block of an (H, W) array) before it is compared; at full size it is
+        compared as it is. Why the `cond` and the half-size filters: as two (H, H) and
+        (W, W) matrix products the filter took O(H W (H + W)), 14 ms a view at 512²,
+        as long as the render itself (and once more per tangent in a Jacobian); at
+        full size, where a fit takes most of its steps, it was the identity. A coarse
+        level is at most half the size: (H / 2, H) and (W / 2, W) products, 3/8 of
+        that."""
         imgs = self.images(z, data)
+        h, w = self.size[1], self.size[0]
+
+        def filtered(img):  # (H, W, C) -> the level, zero-padded to (H, W, C)
+            level = jnp.einsum("ih,hwc,jw->ijc", data.down_y, img, data.down_x)
+            return jnp.pad(level, ((0, h - level.shape[0]), (0, w - level.shape[1]), (0, 0)))
+
         parts = []
         for img, v in zip(imgs, data.views, strict=True):
-            level = jnp.einsum("ih,hwc,jw->ijc", data.down_y, img[..., : self.channels],
-                               data.down_x)  # fmt: skip
+            level = jax.lax.cond(data.full, lambda a: a, filtered, img[..., : self.channels])
             parts.append((v.sqrt_weight * (level - v.target)).reshape(-1))
         return jnp.concatenate(parts)
 
@@ -230,7 +243,10 @@ def downsample(img, size: tuple[int, int]) -> np.ndarray:
     are multiples of H' and W', area-weighted otherwise. Returns float32 NumPy."""
     img = np.asarray(img, np.float64)
     ry, rx = _box_matrix(size[1], img.shape[0]), _box_matrix(size[0], img.shape[1])
-    return np.einsum("ih,hw...,jw->ij...", ry, img, rx).astype(np.float32)
+    # Rows, then columns: two matrix products, O(H' H W + H' W W'). (One three-operand
+    # `np.einsum` has no contraction order: a loop over (H', H, W, W'), 19 s at 192².)
+    rows = np.tensordot(ry, img, axes=(1, 0))  # (H', W, ...)
+    return np.swapaxes(np.tensordot(rx, rows, axes=(1, 1)), 0, 1).astype(np.float32)
 
 
 def render_target(
@@ -252,11 +268,19 @@ def _padded(a: np.ndarray, shape: tuple[int, ...]) -> jax.Array:
     return jnp.asarray(out)
 
 
-def _level_filters(size, full) -> tuple[jax.Array, jax.Array]:
-    """(H, H) and (W, W): the box filters from the full size to the level `size`
-    (`_box_matrix`), padded with zero rows to the full size."""
-    (w, h), (fw, fh) = size, full
-    return _padded(_box_matrix(h, fh), (fh, fh)), _padded(_box_matrix(w, fw), (fw, fw))
+def _level_filters(size, full) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(max(1, H // 2), H) and (max(1, W // 2), W): the box filters from the full size
+    (W, H) to the coarse level `size` (`_box_matrix`), padded with zero rows, and ()
+    bool: whether `size` is the full size (then the filters are zeros, unused; a
+    coarse level is at most half the full size, `_solve._level_sizes`)."""
+    (w, h), (fw, fh) = tuple(size), tuple(full)
+    shape_y, shape_x = (max(1, fh // 2), fh), (max(1, fw // 2), fw)
+    if (w, h) == (fw, fh):
+        return jnp.zeros(shape_y), jnp.zeros(shape_x), jnp.array(True)
+    if h > shape_y[0] or w > shape_x[0]:
+        raise ValueError(f"a coarse pyramid level {size} must be at most half of {full}")
+    fy, fx = _padded(_box_matrix(h, fh), shape_y), _padded(_box_matrix(w, fw), shape_x)
+    return fy, fx, jnp.array(False)
 
 
 def _views(cameras, targets, times, mask, size, full, channels) -> tuple[_View, ...]:

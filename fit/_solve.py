@@ -332,8 +332,10 @@ class _Session:
         # `fit`'s callback (`fit._progress._Tracker`), told of every history entry.
         self.tracker = tracker
         self.phase = "solve"  # what `solve` is running, for the callback
-        # Per pyramid level: its views and its (H, H), (W, W) box filters.
-        self._levels: dict[tuple[int, int], tuple[tuple[_View, ...], jax.Array, jax.Array]] = {}
+        # Per pyramid level: its views, its box filters and whether it is the full size.
+        self._levels: dict[
+            tuple[int, int], tuple[tuple[_View, ...], jax.Array, jax.Array, jax.Array]
+        ] = {}
 
     def log(
         self,
@@ -380,7 +382,7 @@ class _Session:
         if size not in self._levels:
             self._levels[size] = (self.views_of(size), *_level_filters(size, self.full))
         b = self.base
-        views, down_y, down_x = self._levels[size]
+        views, down_y, down_x, at_full = self._levels[size]
         return _Data(
             b["fixed"],
             tf,
@@ -388,6 +390,7 @@ class _Session:
             views,
             down_y,
             down_x,
+            at_full,
             b["textures"],
             b["background"],
             b["transform"],

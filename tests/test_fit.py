@@ -323,6 +323,47 @@ def test_downsample_is_a_box_filter():
     np.testing.assert_allclose(fit.downsample(np.ones((5, 7)), (3, 2)), 1.0, rtol=1e-6)
 
 
+def box_by_loops(img: np.ndarray, w_out: int, h_out: int) -> np.ndarray:
+    """Area-weighted box filter of img (H, W, C) to (h_out, w_out, C), pixel by pixel:
+    each output pixel is the mean of the input over its footprint."""
+    h, w = img.shape[:2]
+    out = np.zeros((h_out, w_out, img.shape[2]))
+    for i in range(h_out):
+        y0, y1 = i * h / h_out, (i + 1) * h / h_out
+        for j in range(w_out):
+            x0, x1 = j * w / w_out, (j + 1) * w / w_out
+            for y in range(h):
+                for x in range(w):
+                    a = max(0.0, min(y1, y + 1) - max(y0, y)) * max(
+                        0.0, min(x1, x + 1) - max(x0, x)
+                    )
+                    out[i, j] += a * img[y, x]
+            out[i, j] /= (y1 - y0) * (x1 - x0)
+    return out
+
+
+def test_each_pyramid_level_compares_the_box_filtered_images():
+    """The loss a fit reports at a coarse level is the mean squared difference of the
+    render and the target, both box-filtered to the level (area-weighted: 10 x 7 to 5 x
+    3); at full size, of the images as they are."""
+    cam = js.Camera.look_at(eye=(0.6, 0.4, 2.2))
+    hidden, start = {"color": (0.2, 0.6, 0.3)}, {"color": (0.9, 0.1, 0.8), "gain": 1.0}
+    target = fit.render_target(PROBE, QUAD, cam, (10, 7), hidden)
+    seen = []
+    kw = dict(params=["color"], init=start, progress=False, pyramid=2)
+    fit.fit(PROBE, QUAD, cam, target, callback=lambda p: seen.append(p) or True, **kw)
+    img = np.asarray(js.render(PROBE, QUAD, cam, (10, 7), start), np.float64)
+    assert seen[0].level == (5, 3) and seen[0].phase == "start"
+    level = box_by_loops(img, 5, 3) - box_by_loops(target.astype(np.float64), 5, 3)
+    assert np.ptp(box_by_loops(img, 5, 3)[..., 0]) > 0.1  # the quad's edge is in view
+    np.testing.assert_allclose(seen[0].loss, np.mean(level**2), rtol=1e-5)
+    full = []
+    res = fit.fit(PROBE, QUAD, cam, target, callback=lambda p: full.append(p) or True,
+                  **{**kw, "pyramid": 1})  # fmt: skip
+    assert full[0].level == (10, 7) and res.history[0] == full[0].loss
+    np.testing.assert_allclose(full[0].loss, np.mean((img - target) ** 2), rtol=1e-5)
+
+
 # --------------------------------------------------------------------------------------
 # Insensitive and non-finite
 
