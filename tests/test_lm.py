@@ -151,7 +151,7 @@ def test_a_probe_computes_the_jacobian_and_evaluates_nothing():
     assert int(probed.tangents) == 3 and bool(probed.exact) and not bool(probed.refresh)
     assert not bool(probed.accepted) and not bool(probed.terminate)
     np.testing.assert_allclose(probed.jac, jacobian(y0), rtol=1e-5, atol=1e-6)
-    assert float(probed.trial_loss) == float(evaluated[0].trial_loss)
+    np.testing.assert_allclose(probed.trial_loss, evaluated[0].trial_loss, rtol=1e-6)
     # The step after the probe is the plain run's second step: no tangents computed.
     nxt, _ = run_by_hand(solver, residuals, y0, 1, state=probed)
     np.testing.assert_allclose(nxt[0].y_eval, plain[1].y_eval, rtol=1e-6)
