@@ -359,9 +359,15 @@ class _Session:
                 tf = tf.freeze(self.packing.slices()[frozen[0]], float(frozen[1]))
             self.tracker.log(self, loss, (w, h), z, tf, self.phase if phase is None else phase)
 
+    @property
+    def lm(self) -> bool:
+        """Whether the fit's solver is Levenberg-Marquardt, whose compiled step also
+        serves the start and end checks (`evaluate`)."""
+        return self.solver == "levenberg-marquardt"
+
     def loss(self, z, tf) -> float:
         """The loss at z at full size: one render (no derivative)."""
-        if self.solver == "levenberg-marquardt":
+        if self.lm:
             return self.evaluate(z, tf, None, jacobian=False).loss
         self.renders += 1
         return float(_loss_at(self.problem(), jnp.asarray(z), self.data(self.full, tf)))
@@ -370,7 +376,7 @@ class _Session:
         """The loss at z at full size, through a program the fit has compiled already:
         Levenberg-Marquardt's step (one render), else the start check's Jacobian (1 + k
         renders; a loss-only program would be one more compile)."""
-        if self.solver == "levenberg-marquardt":
+        if self.lm:
             return self.loss(z, tf)
         return self.jacobian(z, tf).loss
 
@@ -399,7 +405,7 @@ class _Session:
     def jacobian(self, z, tf, size=None) -> _Start:
         """The residuals and Jacobian at z at pyramid level `size` (full size: None):
         1 + k renders."""
-        if self.solver == "levenberg-marquardt":
+        if self.lm:
             return self.evaluate(z, tf, size, jacobian=True)
         size = self.full if size is None else tuple(size)
         r, jac = _jacobian(self.problem(), jnp.asarray(z), self.data(size, tf))
@@ -438,9 +444,10 @@ class _Session:
             dynamic = solver.probe(dynamic)
             _, dynamic, _, _ = _evaluate_step(solver, fn, y, data, dynamic, static)
             self.renders += k
-        r, jac = np.asarray(dynamic.residual), np.asarray(dynamic.jac)
+        r = np.asarray(dynamic.residual)
+        jac = np.asarray(dynamic.jac) if jacobian else np.zeros((0, k))  # read only if taken
         loss = float(np.sum(np.square(r, dtype=np.float64)))
-        return _Start(np.asarray(z), size, loss, r, jac if jacobian else np.zeros((0, k)))
+        return _Start(np.asarray(z), size, loss, r, jac)
 
     def scan(self, z, tf, name: str, values: np.ndarray, size=None) -> np.ndarray:
         """Loss (m,) at pyramid level `size` (full size: None) for each of the m `values`
@@ -495,7 +502,7 @@ class _Session:
         loss: at the loss's float32 floor its damping otherwise grows through many
         rejected trials before the tolerance test passes. `start` (Levenberg-Marquardt):
         the residuals and Jacobian at z0 at this level, so its first step is a step."""
-        k, lm = self.packing.size, self.solver == "levenberg-marquardt"
+        k, lm = self.packing.size, self.lm
         if lm:
             solver, fn, data, f_struct = self._lm(size, tf)
         else:
