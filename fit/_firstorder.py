@@ -158,15 +158,59 @@ def make_optimiser(solver, learning_rate) -> optx.OptaxMinimiser:
     return optx.OptaxMinimiser(optim, rtol=0.0, atol=0.0)
 
 
+class _Frozen:
+    """The static (non-array) part of a solver, hashed once and interned.
+
+    `eqx.filter_jit` hashes and compares its static arguments on every call, and
+    `optimistix.OptaxMinimiser` holds optax's functions as equinox closures whose hash and
+    equality read their source (`inspect.getsource`, 32 reads a call): 20 ms of every
+    step of a 16² fit, 40% of its time. A `_Frozen` is hashed once; an equal solver in a
+    later fit gets the same object back (`of`), so its identity is its equality and the
+    compiled step is reused."""
+
+    _interned: dict[int, list[_Frozen]] = {}
+    _LIMIT = 64  # the newest kept: a dropped one costs a retrace if it comes back
+
+    def __init__(self, static: Any, key: tuple, digest: int):
+        self.static, self._key, self._hash = static, key, digest
+
+    @classmethod
+    def of(cls, solver: Any) -> tuple[_Frozen, Any]:
+        """(the interned static part of `solver`, its arrays) for `_init` and `_step`."""
+        dynamic, static = eqx.partition(solver, eqx.is_array)
+        leaves, treedef = jax.tree_util.tree_flatten(static)
+        key = (treedef, tuple(leaves))
+        digest = hash(key)
+        bucket = cls._interned.setdefault(digest, [])
+        for frozen in bucket:
+            if frozen._key == key:
+                return frozen, dynamic
+        frozen = cls(static, key, digest)
+        bucket.append(frozen)
+        if sum(map(len, cls._interned.values())) > cls._LIMIT:
+            cls._interned.pop(next(iter(cls._interned)))
+        return frozen, dynamic
+
+    def solver(self, dynamic: Any) -> Any:
+        return eqx.combine(dynamic, self.static)
+
+    def __hash__(self) -> int:
+        return self._hash
+
+    def __eq__(self, other: object) -> bool:
+        return self is other  # interned: equal parts are one object
+
+
 @eqx.filter_jit
-def _init(solver, fn, y, data):
+def _init(frozen: _Frozen, dynamic, fn, y, data):
+    solver = frozen.solver(dynamic)
     return solver.init(fn, y, data, {}, jax.ShapeDtypeStruct((), jnp.float32), None, _TAGS)
 
 
 @eqx.filter_jit
-def _step(solver, fn, y, data, state):
+def _step(frozen: _Frozen, dynamic, fn, y, data, state):
     TRACES["step"] += 1
-    y, state, _ = solver.step(fn, y, data, {}, state, _TAGS)
+    y, state, _ = frozen.solver(dynamic).step(fn, y, data, {}, state, _TAGS)
     finite = jnp.all(jnp.isfinite(y))
     return y, state, state.f, finite
 
@@ -204,12 +248,12 @@ def run(
     - `on_step(i, loss, z)`: called after each step with its loss and the point (k,)
       float32 NumPy it was evaluated at (the point the step started from).
     """
-    opt = make_optimiser(solver, learning_rate)
+    frozen, dynamic = _Frozen.of(make_optimiser(solver, learning_rate))
     y = jnp.asarray(np.asarray(z0, np.float32))
-    state = _init(opt, fn, y, data_at(0))
+    state = _init(frozen, dynamic, fn, y, data_at(0))
     out = FirstOrder(np.asarray(y))
     for i in range(int(steps)):
-        y_new, state, loss, finite = _step(opt, fn, y, data_at(i), state)
+        y_new, state, loss, finite = _step(frozen, dynamic, fn, y, data_at(i), state)
         loss = float(loss)
         out.steps += 1
         if not math.isfinite(loss):  # at y: back to the last point whose loss was finite

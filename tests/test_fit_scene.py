@@ -6,6 +6,8 @@ CPU-sized: images <= 16 x 16, meshes of <= 49 vertices. Each fit compiles its ow
 programs; the tests share structures where they can.
 """
 
+import inspect
+
 import jax
 import numpy as np
 import optax
@@ -255,9 +257,11 @@ def test_scene_objects_put_fitted_values_into_the_camera_mesh_and_textures():
     assert float(np.abs(np.asarray(a) - np.asarray(js.render(VCOL, mesh, cam, (8, 8)))).max()) > 0.1
 
 
-def test_adam_step_compiles_once_over_new_sampled_views():
+def test_adam_step_compiles_once_over_new_sampled_views(monkeypatch):
     """A 7 x 7-vertex plane's 147 colour scalars: "auto" runs Adam; 5 steps, each on a
-    new camera from the sampler, trace the step once; the loss falls."""
+    new camera from the sampler, trace the step once; the loss falls. Later fits with
+    an equal solver reuse the step, and their steps do not re-hash the solver (its optax
+    closures are hashed by their source: a read of it per closure per step, before)."""
     rng = np.random.default_rng(4)
     truth = colored_plane(6, rng.uniform(0, 1, (49, 3)))
     start = colored_plane(6, np.full((49, 3), 0.5))
@@ -283,6 +287,16 @@ def test_adam_step_compiles_once_over_new_sampled_views():
     assert err(res.mesh.colors) < err(start.colors)
     got = res.params["mesh.colors"]
     assert np.all((got > 0) & (got < 1))  # the default colour bounds
+
+    reads, source = [], inspect.getsource
+    monkeypatch.setattr(inspect, "getsource", lambda obj: (reads.append(obj), source(obj))[1])
+    for steps in (2, 6):
+        fit.fit(VCOL, start, params=["mesh.colors"], progress=False,
+                solver=fit.Adam(view_sampler=view, steps=steps, learning_rate=0.2))  # fmt: skip
+        reads.append(steps)
+    assert _firstorder.TRACES["step"] - before == 1  # both reused the compiled step
+    two, six = reads.index(2), reads.index(6) - reads.index(2) - 1
+    assert two > 0 and six == two  # the solver's source is read per fit, not per step
 
 
 def test_first_order_options_are_fields_of_adam_and_wrong_combinations_are_named():
