@@ -4,10 +4,11 @@ by the caller before jax is imported).
 
 The cel fit of tests/test_fit_success.py (48², hidden values as far from the effect's
 defaults as the round trips' starts) from the defaults, with the retries of a stuck
-integer turned off (`fit._integers.RETRIES = 0`), three times: one start on 4 devices
-(it ends in the 12-band minimum), 16 starts on 4 devices (their integers drawn too,
-`fit._starts.KEEP_INTEGERS = False`), and the same 16 starts scored on 1 device (the fit
-stopped by its callback right after). Writes each result,
+integer turned off (`fit._integers.RETRIES = 0`), twice: 16 starts on 4 devices (their
+integers drawn too, `fit._starts.KEEP_INTEGERS = False`), and the same 16 starts scored
+on 1 device (the fit stopped by its callback right after). With one start, this fit ends
+in the 12-band minimum: tests/test_fit_success.py runs it (one start on 4 devices is the
+same program: one view, nothing to shard). Writes each result,
 the scores and the shards (device, shape) of the batch the sharded scoring saw.
 """
 
@@ -56,7 +57,6 @@ def main(out_path: str) -> None:
                 "start_index": res.start_index, "renders": res.renders}  # fmt: skip
 
     out: dict[str, Any] = {"devices": [d.id for d in jax.devices()]}
-    out["one"] = run(1, 4)
     out["many"] = run(STARTS, 4)
     out["shards"] = seen
     out["single"] = run(STARTS, 1, callback=lambda p: True)  # scored, then stopped

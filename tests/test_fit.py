@@ -547,17 +547,22 @@ def test_levenberg_marquardt_needs_5x_fewer_renders_than_nelder_mead():
     hidden = {"ambient": 0.3, "diffuse_color": (0.9, 0.5, 0.3, 1.0)}
     start = {"ambient": 0.18, "diffuse_color": (0.6, 0.7, 0.45, 1.0)}
     target = fit.render_target(shader, mesh, cam, (12, 12), hidden)
-    needed = {}
-    for solver, steps in (("levenberg-marquardt", 100), ("nelder-mead", 600)):
-        # Stopped by the callback once the loss is at 1e-7: what follows is not compared.
-        res = fit.fit(shader, mesh, cam, target, params=list(hidden), init=start, solver=solver,
-                      max_steps=steps, rtol=1e-7, atol=1e-9, progress=False,
-                      callback=lambda p: p.loss <= 1e-7)  # fmt: skip
-        hits = [n for loss, n in zip(res.history, res.render_counts, strict=True) if loss <= 1e-7]
-        assert hits, f"{solver} never reached a loss of 1e-7: {res}"
-        needed[solver] = hits[0]
-        assert len(res.render_counts) == len(res.history) and res.renders >= hits[0]
-    assert 5 * needed["levenberg-marquardt"] <= needed["nelder-mead"], needed
+    # Levenberg-Marquardt, stopped by the callback once the loss is at 1e-7.
+    res = fit.fit(shader, mesh, cam, target, params=list(hidden), init=start, max_steps=100,
+                  rtol=1e-7, atol=1e-9, progress=False,
+                  callback=lambda p: p.loss <= 1e-7)  # fmt: skip
+    hits = [n for loss, n in zip(res.history, res.render_counts, strict=True) if loss <= 1e-7]
+    assert hits, f"Levenberg-Marquardt never reached a loss of 1e-7: {res}"
+    assert len(res.render_counts) == len(res.history) and res.renders >= hits[0]
+    budget = 5 * hits[0]
+    # Nelder-Mead (about 650 renders to 1e-7), stopped once it has spent 5x as many
+    # renders: it must not reach 1e-7 within them (nor stop early, short of the budget).
+    res = fit.fit(shader, mesh, cam, target, params=list(hidden), init=start, max_steps=600,
+                  solver="nelder-mead", rtol=1e-7, atol=1e-9, progress=False,
+                  callback=lambda p: p.loss <= 1e-7 or p.renders >= budget)  # fmt: skip
+    assert res.renders >= budget and res.status.startswith("stopped by the callback"), res
+    early = [loss for loss, n in zip(res.history, res.render_counts, strict=True) if n < budget]
+    assert min(early) > 1e-7, (min(early), budget)
 
 
 def test_round_trip_script_command_line(capsys):

@@ -2,9 +2,9 @@
 devices, the fit going on from the best (`fit._starts`).
 
 The sharded run is a subprocess (tests/starts_worker.py) with 4 forced host devices,
-as tests/test_shard.py does; it fits the cel case that falls into the 12-band minimum
-from the defaults (tests/test_fit_success.py, integer retries off) with one start and
-with 16 (the integers drawn too: `fit._starts.KEEP_INTEGERS = False`).
+as tests/test_shard.py does; it fits, with 16 starts (the integers drawn too:
+`fit._starts.KEEP_INTEGERS = False`), the cel case that one start leaves in the 12-band
+minimum (tests/test_fit_success.py, integer retries off).
 """
 
 import json
@@ -32,11 +32,10 @@ def four_devices(tmp_path_factory):
     return json.loads(out.read_text())
 
 
-def test_one_start_falls_into_the_wrong_minimum_and_sixteen_recover(four_devices):
-    one, many = four_devices["one"], four_devices["many"]
+def test_sixteen_starts_recover_from_the_minimum_one_start_falls_into(four_devices):
+    # One start: test_fit_success.py::test_a_fit_stuck_in_a_wrong_band_count_is_not_a_success
+    many = four_devices["many"]
     assert four_devices["devices"] == [0, 1, 2, 3]
-    assert one["levels"] != 4 and not one["success"], one  # stuck (12 bands)
-    assert one["start_losses"] == []
     assert many["success"], many["status"]
     assert many["levels"] == 4 and many["light_error"] < 1.0, many
     assert abs(many["thickness"] / 0.0539 - 1) < 0.02, many

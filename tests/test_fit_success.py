@@ -52,6 +52,8 @@ def test_a_fit_stuck_in_a_wrong_band_count_is_not_a_success(cel_problem, monkeyp
     assert cel.angle_degrees(res.params["light_direction"], HIDDEN["light_direction"]) > 2
     assert res.converged and not res.success, res.status
     assert res.status.startswith("stuck in a local minimum"), res.status
+    # the minimum tests/test_fit_starts.py's 16 starts recover from; one start scores none
+    assert res.start_losses == [] and res.start_index == 0
     assert "pyramid='auto'" in res.status and "converged" in res.status
     floor = _result.FLOOR_RTOL * numpy_shift_loss(target.astype(np.float64))
     np.testing.assert_allclose(res.floor, floor, rtol=1e-5)

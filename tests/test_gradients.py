@@ -232,9 +232,14 @@ def test_2d_translation_matches_supersampled_differences(mesh_name):
 
 
 @jax.jit
+def _edge_images(ds, slant):
+    """(m, 9, 9) antialiased coverage of one long triangle whose right edge, slanted by
+    `slant`, crosses x = d (NDC / 1.7), for each d of `ds` (m,): one call (`lax.map`, the
+    positions one after another) and, slant an argument, one compile for every slant."""
+    return jax.lax.map(lambda d: _edge_image(d, slant), ds)
+
+
 def _edge_image(d, slant):
-    """(9, 9) antialiased coverage of one long triangle whose right edge, slanted by
-    `slant`, crosses x = d (NDC / 1.7); slant is an argument: one compile for every slant."""
     tri = jnp.array([[0, 1, 2]], jnp.int32)
     xy = jnp.stack([jnp.array([-30.0, -3.0]), jnp.stack([d - 3 * slant, -3.0]),
                     jnp.stack([d + 3 * slant, 3.0])])  # fmt: skip
@@ -252,8 +257,7 @@ def test_antialiasing_is_continuous_as_an_edge_crosses_pixel_centres(slant):
     edge; where they disagree the blend used to drop out (a jump of 0.5 at a pixel, what
     stalled the 128² waves fit on a plateau). Now a jump is at most the snapping offset."""
     sl = jnp.float32(slant)
-    steps = np.stack([np.asarray(_edge_image(jnp.float32(d), sl))
-                      for d in np.linspace(-0.03, 0.03, 201)])  # fmt: skip
+    steps = np.asarray(_edge_images(jnp.linspace(-0.03, 0.03, 201, dtype=jnp.float32), sl))
     covered = steps.sum(axis=(1, 2))
     assert covered[-1] - covered[0] > 9 * 0.2  # the edge did move across the column
     jumps = np.abs(np.diff(steps, axis=0)).max()
