@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _checks
 from ._cache import ensure_default_cache
 from ._camera import Camera
 from ._raster import check_size
@@ -161,8 +162,9 @@ def render_passes(
         nbr = mesh_topology(p.mesh) if st.antialias != "off" else None
         dyn.append((check_params(prog, p.params), attrs, tri, cam, tex, xf, clear, nbr))
     bg = check_rgba(background, "`background`")
-    screen, targets = _passes_jit(tuple(statics), (w_img, h_img), dyn, bg,
-                                  _xp(time).asarray(time, np.float32))  # fmt: skip
+    key = (tuple(statics), (w_img, h_img))
+    screen, targets, flags = _passes_jit(*key, dyn, bg, _xp(time).asarray(time, np.float32))
+    screen, targets = _checks.check((screen, targets), flags, _MESSAGES[key])
     return (screen, targets) if return_targets else screen
 
 
@@ -171,7 +173,21 @@ def _as_texture(depth: jax.Array) -> jax.Array:
     return jnp.concatenate([d, d, d, jnp.ones_like(d)], axis=-1)
 
 
+_MESSAGES: dict[tuple, tuple[str, ...]] = {}
+"""(statics, size) -> the messages of `_passes_impl`'s flags, recorded when it is traced."""
+
+
 def _passes_impl(statics, size, dyn, bg, time):
+    """(screen (H, W, 4), {target: (colour, depth)}, flags (k,) bool): the passes drawn,
+    and their budget checks (`jaxshade._checks`: outputs, not host callbacks, so that the
+    program can be persistently cached), whose messages go to `_MESSAGES`."""
+    with _checks.collecting() as found:
+        screen, targets = _draw_passes(statics, size, dyn, bg, time)
+    flags, _MESSAGES[(statics, size)] = _checks.as_outputs(found)
+    return screen, targets, flags
+
+
+def _draw_passes(statics, size, dyn, bg, time):
     w_img, h_img = size
     # A depth of None is a cleared buffer (`draw_into`: the first draw into it needs no
     # depth gather per fragment test).

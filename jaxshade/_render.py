@@ -17,7 +17,6 @@ import functools
 from collections.abc import Mapping
 from typing import Any
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -28,6 +27,7 @@ from numpy.typing import ArrayLike
 from ._antialias import antialias, edge_line, neighbours
 from ._cache import ensure_default_cache
 from ._camera import Camera
+from ._checks import error_if
 from ._compile import FragmentContext, Program, eval_fragment, eval_uniforms, eval_vertex
 from ._members import any_member
 from ._ops import canonical_name
@@ -758,7 +758,7 @@ def _composite_tiles(d: _Draw, color, depth):
         return jax.lax.cond(k * _CHUNK < ends[-1], run, lambda f, _: f, flat, k), None
 
     # Checked before the loop (the pair count is known after setup): fail fast.
-    flat = eqx.error_if(flat, ends[-1] > pairs, _TOO_MANY_FRAGMENTS.format(budget, pairs))
+    flat = error_if(flat, ends[-1] > pairs, _TOO_MANY_FRAGMENTS.format(budget, pairs))
     flat, _ = jax.lax.scan(body, flat, jnp.arange(n_chunks))
     return flat.reshape(h_img, w_img, 4)
 
@@ -825,7 +825,7 @@ def _layers(d: _Draw, step, carry, depth_of):
 
     init = (carry, after0, jnp.bool_(True), jnp.bool_(False))
     (carry, _, _, overflow), _ = jax.lax.scan(body, init, jnp.arange(last + 1))
-    return eqx.error_if(carry, overflow, _TOO_MANY_LAYERS.format(d.st.max_layers))
+    return error_if(carry, overflow, _TOO_MANY_LAYERS.format(d.st.max_layers))
 
 
 _TOO_MANY_LAYERS = (

@@ -86,8 +86,16 @@ LONGEST_FIRST = (
 )
 
 
+# Files that draw what longer files compile (the demo's 12 effects at 24 x 24, also in
+# test_effects_seed2 and test_glsl): run last, they load those programs from the run's
+# cache instead of compiling them at the same time on the other worker (measured
+# 2026-12-25: both workers compiled 4 multi-pass programs, 8.7 s, twice).
+LAST = ("test_cli.py",)
+
+
 def pytest_collection_modifyitems(items):
     rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    rank.update({name: len(LONGEST_FIRST) + 1 + i for i, name in enumerate(LAST)})
     items.sort(key=lambda item: rank.get(item.path.name, len(LONGEST_FIRST)))
 
 

@@ -108,11 +108,15 @@ def test_many_chunks_equal_one_chunk_in_value_and_gradient():
 
     shift = jnp.zeros_like(clip).at[:, 0].set(0.05 * clip[:, 3])  # NDC x += 0.05
 
-    def modes(capacity):
+    def modes(capacity, batched=True):
         exact = lambda c, p, bh=behind: f(c, p, bh, capacity, "exact")
-        return (
+        both = (
             jax.value_and_grad(f, argnums=(0, 1, 2))(color, clip, behind, capacity),
             jax.grad(exact, argnums=(0, 1, 2))(color, clip, behind),  # reverse mode
+        )
+        if not batched:
+            return both
+        return both + (
             # forward mode, batched over its tangents (jacfwd): along a colour scale, a
             # sideways shift of the geometry and a scale of what is behind
             jax.jacfwd(lambda s: exact(color * s[0], clip + s[1] * shift, behind * s[2]))(
@@ -124,7 +128,10 @@ def test_many_chunks_equal_one_chunk_in_value_and_gradient():
             ),
         )
 
-    one, many = jax.jit(lambda: (modes(None), modes(7)))()
+    # One chunk: the blend's value and gradient, the exact forward's gradient. Many
+    # chunks: those and the batched modes, each against one chunk's reverse-mode gradient
+    # (that the modes agree with one chunk too is test_gradients' `both_modes`).
+    one, many = jax.jit(lambda: (modes(None, batched=False), modes(7)))()
     ids = np.asarray(tri_id)
     outline = np.sum((ids[:, 1:] < 0) != (ids[:, :-1] < 0)) + np.sum(
         (ids[1:] < 0) != (ids[:-1] < 0)
@@ -133,11 +140,11 @@ def test_many_chunks_equal_one_chunk_in_value_and_gradient():
     (v_1, g_1), (v_n, _) = one[0], many[0]
     assert abs(float(v_1) - float(jnp.sum(wts * color))) > 0.01  # something was blended
     np.testing.assert_allclose(v_n, v_1, rtol=1e-6)  # a pixel's pairs add in another order
-    for a, b in zip(jax.tree.leaves(many), jax.tree.leaves(one), strict=True):
+    for a, b in zip(jax.tree.leaves(many[:2]), jax.tree.leaves(one), strict=True):
         assert float(jnp.abs(b).max()) > 0
         np.testing.assert_allclose(a, b, atol=1e-5 * float(jnp.abs(b).max()))
     # The exact forward's derivative is the blend's, in both modes and batched.
-    g_exact, jac, g_batch = one[1], one[2], one[3]
+    g_exact, jac, g_batch = one[1], many[2], many[3]
     for a, b in zip(g_exact, g_1, strict=True):
         np.testing.assert_allclose(a, b, atol=1e-5 * float(jnp.abs(b).max()))
     along = [float(jnp.sum(g_1[0] * color)), float(jnp.sum(g_1[1] * shift)),

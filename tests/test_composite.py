@@ -9,6 +9,8 @@ layer-peeling path it replaces, with finite differences, and for its budget erro
 
 from __future__ import annotations
 
+import logging
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -137,11 +139,23 @@ def test_gradient_through_one_pass_compositing_matches_finite_differences():
     np.testing.assert_allclose(np.asarray(jf), np.asarray(g), rtol=1e-5, atol=1e-6)
 
 
-def test_fragment_budget_overflow_raises_instead_of_dropping():
+def test_fragment_budget_overflow_raises_instead_of_dropping(caplog):
     mesh, *_ = soup(40, seed=5)
     p = js.Pass(VCOLOR, mesh, blending="additive", depth_write=False, antialias=False,
                 max_fragments=16)  # fmt: skip
+    # The check is an output of the program, not a host callback, so that XLA's
+    # executable is written to the persistent cache (the suite's, tests/conftest.py).
+    caplog.set_level(logging.DEBUG, logger="jax._src.compiler")
+    caplog.set_level(logging.DEBUG, logger="jax._src.compilation_cache")
+    with pytest.raises(RuntimeError, match=r"more than max_fragments=16 fragments"):
+        js.render_passes([p], SIZE)
+    logs = [r.getMessage() for r in caplog.records if "_passes_impl" in r.getMessage()]
+    assert any(m.startswith("Writing jit__passes_impl to persistent") for m in logs), logs
+    assert not any("host callbacks" in m for m in logs), logs
+    # Under the user's own jit the same check raises from inside the program.
     with pytest.raises(Exception, match=r"more than max_fragments=16 fragments"):
-        np.asarray(js.render_passes([p], SIZE))
+        jax.block_until_ready(jax.jit(lambda c: js.render_passes([p], SIZE, background=c))(DST))
+    within = js.Pass(VCOLOR, mesh, blending="additive", depth_write=False, antialias=False)
+    assert np.isfinite(np.asarray(js.render_passes([within], SIZE))).all()  # the default fits
     with pytest.raises(ValueError, match=r"`max_fragments` must be >= 1"):
         js.render_passes([js.Pass(VCOLOR, mesh, max_fragments=0)], SIZE)
