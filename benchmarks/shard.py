@@ -64,7 +64,7 @@ def cell(size: int, repeats: int) -> dict:
     stacked = jax.tree_util.tree_map(lambda *x: np.stack([np.asarray(v) for v in x]), *cams)
     mesh_ = _shard.device_mesh()
     batch = NamedSharding(mesh_, P("batch"))
-    one = lambda c: _render._render_impl(
+    one = lambda c: _render._render_image(
         prog, wh, states, pvals, attrs, tri, c, tex, bg, t0, xf, nbr
     )
     gspmd = jax.jit(jax.vmap(one), in_shardings=batch, out_shardings=batch)

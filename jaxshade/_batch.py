@@ -12,7 +12,7 @@ import numpy as np
 from . import _shard
 from ._camera import Camera
 from ._ops import canonical_name
-from ._render import _render_impl, render_args
+from ._render import _render_image, render_args
 
 
 def _stack_cameras(cameras) -> tuple[Camera, int]:
@@ -147,7 +147,7 @@ def render_batch(
         shared["time"] = np.asarray(t0)
 
     def one(item, sh):
-        return _render_impl(
+        return _render_image(
             prog, wh, states, {**sh["params"], **item["params"]}, sh["attrs"], sh["tri"],
             item.get("camera", sh.get("camera")), sh["textures"], sh["bg"],
             item.get("time", sh.get("time")), sh["xf"], sh["nbr"],

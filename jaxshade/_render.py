@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike
 from ._antialias import antialias, edge_line, neighbours
 from ._cache import ensure_default_cache
 from ._camera import Camera
-from ._checks import error_if
+from ._checks import as_outputs, check, collecting, error_if
 from ._compile import FragmentContext, Program, eval_fragment, eval_uniforms, eval_vertex
 from ._members import any_member
 from ._ops import canonical_name
@@ -458,6 +458,13 @@ def _hooks(size, textures: dict, mips: dict) -> dict:
     }
 
 
+def _zero_tangent(x: jax.Array):
+    """A zero tangent for `x`: float0 for an integer or bool output (a draw's flags)."""
+    if jnp.issubdtype(x.dtype, jnp.inexact):
+        return jnp.zeros_like(x)
+    return np.zeros(x.shape, jax.dtypes.float0)
+
+
 def _jvp_of_live(f, primals, tangents, jvp):
     """`jvp(g, live primals, live tangents)` for `f(*primals)` as a function `g` of only
     the inputs whose tangent is not a `SymbolicZero` (the others stay constants: a dense
@@ -468,7 +475,7 @@ def _jvp_of_live(f, primals, tangents, jvp):
     live = [i for i, t in enumerate(t_leaves) if not isinstance(t, SymbolicZero)]
     if not live:
         out = f(*primals)
-        return out, jax.tree.map(jnp.zeros_like, out)
+        return out, jax.tree.map(_zero_tangent, out)
 
     def of_live(*xs):
         full = list(leaves)
@@ -867,12 +874,21 @@ def _peel_front_to_back(d: _Draw, color, depth):
     return acc + trans[..., None] * color, (best if d.st.depth_write else depth)
 
 
+_MESSAGES: dict[tuple, tuple[str, ...]] = {}
+"""(prog, size, states) -> the messages of `_draw_image`'s flags, recorded when traced."""
+
+
 def _draw_image(prog, size, states, params, attrs, tri, cam, textures, bg, time, xf, nbr):
-    d = _Draw(prog, size, states, params, attrs, tri, cam, textures, time, xf, nbr)
-    w_img, h_img = size
-    color = jnp.broadcast_to(bg, (h_img, w_img, 4))
-    img, _ = draw_into(d, color, None, background=jnp.asarray(bg, jnp.float32))
-    return img
+    """(image (H, W, 4), flags (k,) bool): the draw, and its layer-count checks as outputs
+    (`jaxshade._checks`: not host callbacks, so the program can be persistently cached;
+    the caller raises, `_checks.check`, with the messages in `_MESSAGES`)."""
+    with collecting() as found:
+        d = _Draw(prog, size, states, params, attrs, tri, cam, textures, time, xf, nbr)
+        w_img, h_img = size
+        color = jnp.broadcast_to(bg, (h_img, w_img, 4))
+        img, _ = draw_into(d, color, None, background=jnp.asarray(bg, jnp.float32))
+    flags, _MESSAGES[(prog, size, states)] = as_outputs(found)
+    return img, flags
 
 
 @functools.lru_cache(maxsize=64)
@@ -894,8 +910,16 @@ def _member_by_member(statics):
 
 
 def _render_impl(prog, size, states, params, attrs, tri, cam, textures, bg, time, xf, nbr):
+    """(image (H, W, 4), flags (k,) bool): see `_draw_image`."""
     return _member_by_member((prog, size, states))(params, attrs, tri, cam, textures, bg,
                                                    time, xf, nbr)  # fmt: skip
+
+
+def _render_image(prog, size, states, *args):
+    """`_render_impl`'s image, its checks raised from inside the program (`error_if`):
+    for callers that trace it into a program of their own (`render_batch`)."""
+    img, flags = _render_impl(prog, size, states, *args)
+    return check(img, flags, _MESSAGES[(prog, size, states)])
 
 
 try:  # JAX's forward-mode and linearize tracers (private names; without them, the jit)
@@ -978,7 +1002,8 @@ def render(
     """
     args = render_args(shader, mesh, camera, size, params, textures, background, time,
                        transform, culling, antialias)  # fmt: skip
-    return _render_jit(*args)
+    img, flags = _render_jit(*args)
+    return check(img, flags, _MESSAGES[args[:3]])
 
 
 def render_args(shader, mesh, camera, size, params, textures, background, time, transform,

@@ -11,6 +11,7 @@ in closed form. Quad edges lie on multiples of 1/8 in NDC, never on a pixel cent
 
 from __future__ import annotations
 
+import logging
 import re
 
 import jax
@@ -588,6 +589,41 @@ def test_unknown_blend_factor_or_depth_test_lists_the_valid_ones():
         r"not_equal, always",
     ):
         js.render_passes([js.Pass(FLAT, FULL, depth_test="sometimes")], SIZE)
+
+
+class KillDark(js.Shader):
+    """VColor's draw, its fragments killed where the vertex red is below 0.5."""
+
+    culling = "none"
+
+    def output_position(self):
+        self._c = self.vertex_rgba
+        return self.float4(self.vertex_position.xyz, 1.0)
+
+    def output_color(self):
+        c = self.interpolate(self._c)
+        self.kill(c.x - 0.5)
+        return c
+
+
+def test_killed_layers_peel_into_a_cached_program_and_too_many_raise(caplog):
+    """A single-pass `render` whose fragments `kill` is peeled front to back: two killed
+    quads in front of a kept one show the kept one. Its layer check is an output of the
+    program, not a host callback, so the executable reaches the persistent cache (the
+    suite's, tests/conftest.py); 70 killed layers, over `max_layers`' 64, raise."""
+    dark, light = (0.1, 0.2, 0.3, 1.0), (0.9, 0.8, 0.7, 1.0)
+    stack = lambda n: quads(*[(-1, 1, -1, 1, -0.9 + 0.02 * i, dark, True) for i in range(n)],
+                            (-0.5, 0.5, -0.5, 0.5, 0.95, light, True))  # fmt: skip
+    caplog.set_level(logging.DEBUG, logger="jax._src.compiler")
+    caplog.set_level(logging.DEBUG, logger="jax._src.compilation_cache")
+    img = np.asarray(js.render(KillDark(), stack(2), None, (6, 6), antialias=False))
+    np.testing.assert_allclose(img[2:4, 2:4], np.broadcast_to(light, (2, 2, 4)), atol=1e-6)
+    np.testing.assert_allclose(img[0, 0], (0, 0, 0, 1))  # killed everywhere else
+    logs = [r.getMessage() for r in caplog.records if "_render_impl" in r.getMessage()]
+    assert any(m.startswith("Writing jit__render_impl to persistent") for m in logs), logs
+    assert not any("host callbacks" in m for m in logs), logs
+    with pytest.raises(RuntimeError, match=r"more than max_layers=64 overlapping fragments"):
+        js.render(KillDark(), stack(70), None, (6, 6), antialias=False)
 
 
 def test_too_many_blended_layers_raises_instead_of_dropping():

@@ -42,11 +42,11 @@ def _plain(shader, mesh, params, options=None):
     the compiler `options` (None: the process's, as `jax.jit` does)."""
     args = _render.render_args(shader, mesh, CAM, SIZE, params, None, (0, 0, 0, 1), 0.0,
                                None, None, True)  # fmt: skip
-    fn = jax.jit(_render._render_impl, static_argnums=(0, 1, 2))
+    fn = jax.jit(_render._render_impl, static_argnums=(0, 1, 2))  # (image, flags)
     if options is None:
-        return np.asarray(fn(*args))
+        return np.asarray(fn(*args)[0])
     exe = fn.lower(*args).compile(compiler_options=options)
-    return np.asarray(exe(*[a for i, a in enumerate(args) if i > 2]))
+    return np.asarray(exe(*[a for i, a in enumerate(args) if i > 2])[0])
 
 
 def test_quick_then_optimised_same_images_no_retrace(tiers):
