@@ -3,19 +3,20 @@ exceeded), without a host callback where the caller can check them itself.
 
 `equinox.error_if` raises through a host callback, and XLA's executable of a program
 holding one is never written to JAX's persistent compilation cache: the multi-pass
-effects whose draws blend or peel (explosion, fog, particles, spritesheet) compiled
-again in every new process. So while `render_passes`' program is traced, its checks
-are collected (`collecting`) and become outputs of the program, one bool each, and
-`render_passes` raises after the call (`check`). Anywhere else (the single-pass draw,
-or `render_passes` under the user's own `jit`, `grad` or `vmap`, where the flags are
-tracers) the check is `equinox.error_if`, as before.
+effects whose draws blend or peel (explosion, fog, particles, spritesheet), and any
+single-pass draw that kills, compiled again in every new process. So the compiled draws
+(`render`'s and `render_passes`') trace their body through `outputs_of`, which collects
+the checks and returns them as outputs of the program, one bool each, and their callers
+raise after the call (`raise_for`). Where the flags are tracers (the user's own `jit`,
+`grad` or `vmap`, or `render_batch`'s batch program) the check is `equinox.error_if`
+inside the program, as before; so is a check made outside any collecting body.
 """
 
 from __future__ import annotations
 
 import contextlib
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import equinox as eqx
@@ -26,6 +27,7 @@ from jax.core import Tracer
 
 
 _LOCAL = threading.local()  # per thread: the collectors of the programs being traced
+_MESSAGES: dict[tuple, tuple[str, ...]] = {}  # a program's key -> its flags' messages
 
 
 def error_if(x: Any, pred: jax.Array, msg: str) -> Any:
@@ -59,6 +61,21 @@ def as_outputs(found: list[tuple[jax.Array, str]]) -> tuple[jax.Array, tuple[str
     if not found:
         return jnp.zeros((0,), bool), ()
     return jnp.stack([jnp.asarray(p, bool) for p, _ in found]), tuple(m for _, m in found)
+
+
+def outputs_of(key: tuple, fn: Callable[..., Any], *args: Any) -> tuple[Any, jax.Array]:
+    """(fn(*args), flags (k,) bool): `fn` traced with its `error_if` checks collected, as
+    outputs; their messages are recorded under `key` (hashable: the program's statics)
+    for `raise_for`. Call it inside the jitted function, around its whole body."""
+    with collecting() as found:
+        out = fn(*args)
+    flags, _MESSAGES[key] = as_outputs(found)
+    return out, flags
+
+
+def raise_for(key: tuple, out: Any, flags: jax.Array) -> Any:
+    """`check(out, flags, messages)` with the messages `outputs_of` recorded under `key`."""
+    return check(out, flags, _MESSAGES[key])
 
 
 def check(out: Any, flags: jax.Array, messages: tuple[str, ...]) -> Any:

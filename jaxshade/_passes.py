@@ -164,7 +164,7 @@ def render_passes(
     bg = check_rgba(background, "`background`")
     key = (tuple(statics), (w_img, h_img))
     screen, targets, flags = _passes_jit(*key, dyn, bg, _xp(time).asarray(time, np.float32))
-    screen, targets = _checks.check((screen, targets), flags, _MESSAGES[key])
+    screen, targets = _checks.raise_for(key, (screen, targets), flags)
     return (screen, targets) if return_targets else screen
 
 
@@ -173,17 +173,12 @@ def _as_texture(depth: jax.Array) -> jax.Array:
     return jnp.concatenate([d, d, d, jnp.ones_like(d)], axis=-1)
 
 
-_MESSAGES: dict[tuple, tuple[str, ...]] = {}
-"""(statics, size) -> the messages of `_passes_impl`'s flags, recorded when it is traced."""
-
-
 def _passes_impl(statics, size, dyn, bg, time):
     """(screen (H, W, 4), {target: (colour, depth)}, flags (k,) bool): the passes drawn,
     and their budget checks (`jaxshade._checks`: outputs, not host callbacks, so that the
-    program can be persistently cached), whose messages go to `_MESSAGES`."""
-    with _checks.collecting() as found:
-        screen, targets = _draw_passes(statics, size, dyn, bg, time)
-    flags, _MESSAGES[(statics, size)] = _checks.as_outputs(found)
+    program can be persistently cached; `render_passes` raises them)."""
+    key = (statics, size)
+    (screen, targets), flags = _checks.outputs_of(key, _draw_passes, *key, dyn, bg, time)
     return screen, targets, flags
 
 

@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike
 from ._antialias import antialias, edge_line, neighbours
 from ._cache import ensure_default_cache
 from ._camera import Camera
-from ._checks import as_outputs, check, collecting, error_if
+from ._checks import error_if, outputs_of, raise_for
 from ._compile import FragmentContext, Program, eval_fragment, eval_uniforms, eval_vertex
 from ._members import any_member
 from ._ops import canonical_name
@@ -874,21 +874,21 @@ def _peel_front_to_back(d: _Draw, color, depth):
     return acc + trans[..., None] * color, (best if d.st.depth_write else depth)
 
 
-_MESSAGES: dict[tuple, tuple[str, ...]] = {}
-"""(prog, size, states) -> the messages of `_draw_image`'s flags, recorded when traced."""
-
-
 def _draw_image(prog, size, states, params, attrs, tri, cam, textures, bg, time, xf, nbr):
     """(image (H, W, 4), flags (k,) bool): the draw, and its layer-count checks as outputs
     (`jaxshade._checks`: not host callbacks, so the program can be persistently cached;
-    the caller raises, `_checks.check`, with the messages in `_MESSAGES`)."""
-    with collecting() as found:
-        d = _Draw(prog, size, states, params, attrs, tri, cam, textures, time, xf, nbr)
-        w_img, h_img = size
-        color = jnp.broadcast_to(bg, (h_img, w_img, 4))
-        img, _ = draw_into(d, color, None, background=jnp.asarray(bg, jnp.float32))
-    flags, _MESSAGES[(prog, size, states)] = as_outputs(found)
-    return img, flags
+    the caller raises them, `raise_for` with the key (prog, size, states))."""
+    statics = (prog, size, states)
+    rest = (params, attrs, tri, cam, textures, bg, time, xf, nbr)
+    return outputs_of(statics, _draw_one, *statics, *rest)
+
+
+def _draw_one(prog, size, states, params, attrs, tri, cam, textures, bg, time, xf, nbr):
+    d = _Draw(prog, size, states, params, attrs, tri, cam, textures, time, xf, nbr)
+    w_img, h_img = size
+    color = jnp.broadcast_to(bg, (h_img, w_img, 4))
+    img, _ = draw_into(d, color, None, background=jnp.asarray(bg, jnp.float32))
+    return img
 
 
 @functools.lru_cache(maxsize=64)
@@ -919,7 +919,7 @@ def _render_image(prog, size, states, *args):
     """`_render_impl`'s image, its checks raised from inside the program (`error_if`):
     for callers that trace it into a program of their own (`render_batch`)."""
     img, flags = _render_impl(prog, size, states, *args)
-    return check(img, flags, _MESSAGES[(prog, size, states)])
+    return raise_for((prog, size, states), img, flags)
 
 
 try:  # JAX's forward-mode and linearize tracers (private names; without them, the jit)
@@ -1003,7 +1003,7 @@ def render(
     args = render_args(shader, mesh, camera, size, params, textures, background, time,
                        transform, culling, antialias)  # fmt: skip
     img, flags = _render_jit(*args)
-    return check(img, flags, _MESSAGES[args[:3]])
+    return raise_for(args[:3], img, flags)
 
 
 def render_args(shader, mesh, camera, size, params, textures, background, time, transform,

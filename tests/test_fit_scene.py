@@ -290,12 +290,14 @@ def test_adam_step_compiles_once_over_new_sampled_views(monkeypatch):
 
     reads, source = [], inspect.getsource
     monkeypatch.setattr(inspect, "getsource", lambda obj: (reads.append(obj), source(obj))[1])
+    per_fit = []
     for steps in (2, 6):
+        n = len(reads)
         fit.fit(VCOL, start, params=["mesh.colors"], progress=False,
                 solver=fit.Adam(view_sampler=view, steps=steps, learning_rate=0.2))  # fmt: skip
-        reads.append(steps)
+        per_fit.append(len(reads) - n)
     assert _firstorder.TRACES["step"] - before == 1  # both reused the compiled step
-    two, six = reads.index(2), reads.index(6) - reads.index(2) - 1
+    two, six = per_fit
     assert two > 0 and six == two  # the solver's source is read per fit, not per step
 
 

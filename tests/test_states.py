@@ -591,14 +591,10 @@ def test_unknown_blend_factor_or_depth_test_lists_the_valid_ones():
         js.render_passes([js.Pass(FLAT, FULL, depth_test="sometimes")], SIZE)
 
 
-class KillDark(js.Shader):
+class KillDark(VColor):
     """VColor's draw, its fragments killed where the vertex red is below 0.5."""
 
     culling = "none"
-
-    def output_position(self):
-        self._c = self.vertex_rgba
-        return self.float4(self.vertex_position.xyz, 1.0)
 
     def output_color(self):
         c = self.interpolate(self._c)
