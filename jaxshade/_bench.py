@@ -34,6 +34,9 @@ What is measured (see benchmarks/README.md for how to read the output):
   sharded views and `animate`), and a `vmap` of `value_and_grad` over cameras.
 * **First call of every registered effect** at 512²: `FIRST_CALL_SAMPLES` fresh
   processes each, interleaved across effects; the table and the targets take the median.
+  Then a **second process**: two more processes per effect sharing a new persistent
+  cache, the first rendering a few frames (as a loop would), the second's first call
+  timed: what a user pays the next time a script runs.
 * **Linearity**: time(2T)/time(T) at fixed resolution (per doubling, from the 16x and 4x
   steps of the table: (t2/t1) ** (log 2 / log(T2/T1))) and time(4P)/time(P) at fixed
   triangle count, from the forward column.
@@ -61,6 +64,7 @@ import math
 import os
 import platform
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
@@ -101,6 +105,7 @@ TARGET_VG_RATIO = 3.0
 TARGET_JAC_RATIO = 4.0
 TARGET_FIRST_CALL_S = 3.0  # single-pass effects
 TARGET_FIRST_CALL_MULTI_S = 6.0  # multi-pass effects (their own scene, `render_scene`)
+TARGET_SECOND_PROCESS_S = 1.0  # any effect's first call in a process after the first
 TARGET_COARSE_GL_RATIO = 3.0  # Lambert at 1,280 triangles, every size
 TARGET_CEL_OVER_LAMBERT = 1.5  # cel shading's forward over Lambert's, same mesh and size
 TARGET_VMAP_OVER_SEQUENTIAL = 1.0  # a vmap of 8 views against 8 calls
@@ -640,6 +645,11 @@ def worker_first_call(spec: dict) -> dict:
     import jaxshade as js
     from jaxshade import effects
 
+    if spec.get("cache"):  # the second-process jobs: a persistent cache of their own
+        import jax
+
+        jax.config.update("jax_enable_compilation_cache", True)
+        js.enable_compilation_cache(spec["cache"])
     size = int(spec["size"])
     probe = effects.get(spec["effect"])  # a throwaway instance: its graph is built here
     res: dict[str, Any] = {}
@@ -1080,6 +1090,11 @@ def plan(quick: bool, sizes: tuple[int, ...], with_cel: bool) -> list[Job]:
             for name in fx.names():
                 spec = {"effect": name, "size": bsize, "sample": k}
                 jobs.append(Job("first-call", spec, f"first {name} ({k + 1}/{FIRST_CALL_SAMPLES})"))
+        for name in fx.names():  # then each effect in two processes sharing a new cache
+            cache = os.path.join(tempfile.gettempdir(), f"jaxshade-bench-cache-{os.getpid()}", name)
+            for process in (1, 2):
+                spec = {"effect": name, "size": bsize, "cache": cache, "process": process}
+                jobs.append(Job("first-call", spec, f"{name}, process {process} with a cache"))
     asize = ADVERSARIAL_SIZE if ADVERSARIAL_SIZE in sizes else max(sizes)
     for name in ADVERSARIAL:
         spec = {"scene": name, "size": asize, "rounds": rounds}
@@ -1216,6 +1231,11 @@ def targets(results: dict) -> list[dict]:
     ):
         name, v = max(firsts, key=lambda x: x[1], default=("", None))
         add(label, f"<= {limit:g} s", v, limit, f"worst: {name}" if name else "")
+    later = [f for f in results.get("second_process", []) if "error" not in f]
+    worst = max(later, key=lambda f: f["second_process_s"], default=None)
+    add("first call in a second process, every effect, 512²", f"<= {TARGET_SECOND_PROCESS_S:g} s",
+        worst["second_process_s"] if worst else None, TARGET_SECOND_PROCESS_S,
+        f"worst: {worst['effect']}" if worst else "")  # fmt: skip
     big = [c for c in cells if c["triangles"] == 81920 and c["size"] == 1024 and "grad_params" in c]
     worst = max(big, key=lambda c: c["rss_mb"], default=None)
     v = worst["rss_mb"] if worst else None
@@ -1459,11 +1479,31 @@ def merge_first_calls(samples: list[dict]) -> list[dict]:
     return out
 
 
+def second_processes(samples: list[dict]) -> list[dict]:
+    """One entry per effect from its two processes sharing a cache: {effect, mesh,
+    `cached_first_s` (process 1's first call, filling the cache), `second_process_s`
+    (process 2's first call)}, or the first error."""
+    out = []
+    for effect in sorted({f.get("effect", "?") for f in samples}):
+        runs = {f.get("process"): f for f in samples if f.get("effect") == effect}
+        bad = [f for f in runs.values() if "error" in f]
+        if bad or 2 not in runs:
+            out.append({"effect": effect, "error": bad[0]["error"] if bad else "no process 2"})
+            continue
+        out.append({"effect": effect, "mesh": runs[2].get("mesh"),
+                    "cached_first_s": runs[1]["first_call_s"] if 1 in runs else None,
+                    "second_process_s": runs[2]["first_call_s"]})  # fmt: skip
+    return out
+
+
 def _first_rows(results: dict) -> list[list[str]]:
     rows = []
+    second = {f["effect"]: f for f in results.get("second_process", [])}
     for f in results.get("first_calls", []):
+        again = second.get(f.get("effect"), {})
+        later = "error" if "error" in again else _s(again.get("second_process_s"))
         if "error" in f:
-            rows.append([f.get("effect", "?"), "error: " + f["error"], "", "", ""])
+            rows.append([f.get("effect", "?"), "error: " + f["error"], "", "", "", later])
         else:
             first = f"{f['first_call_s']:.2f}"
             many = f.get("first_call_samples") or []
@@ -1471,13 +1511,17 @@ def _first_rows(results: dict) -> list[list[str]]:
                 first += f" ({min(many):.2f}-{max(many):.2f})"
             rows.append([
                 f["effect"], f["mesh"], first, _ms(f["second_call_s"]),
-                _ms(f.get("optimised_frame_s")),
+                _ms(f.get("optimised_frame_s")), later,
             ])  # fmt: skip
     return rows
 
 
+def _s(x: float | None) -> str:
+    return "" if x is None else f"{x:.2f}"
+
+
 FIRST_HEADER = ("effect", "mesh", "first call s: median (range)", "second call ms",
-                "optimised frame ms")  # fmt: skip
+                "optimised frame ms", "second process s")  # fmt: skip
 
 
 def _lin_rows(results: dict) -> list[list[str]]:
@@ -1652,6 +1696,7 @@ def main(
         "camera_distance": camera_distance(),
         "cells": [],
         "first_calls": [],
+        "second_process": [],
         "adversarial_checks": [],
         "adversarial_times": [],
     }
@@ -1667,6 +1712,8 @@ def main(
             results["cells"].append({**job.spec, **res})
         elif job.kind == "batch":
             results["batch"] = {**job.spec, **res}
+        elif job.kind == "first-call" and "process" in job.spec:
+            results["second_process"].append({**job.spec, **res})
         elif job.kind == "first-call":
             results["first_calls"].append({**job.spec, **res})
         elif job.kind == "linearity":
@@ -1676,7 +1723,10 @@ def main(
         else:
             results["adversarial_times"].append({**job.spec, **res})
     bar.close()
+    shutil.rmtree(os.path.join(tempfile.gettempdir(), f"jaxshade-bench-cache-{os.getpid()}"),
+                  ignore_errors=True)  # the second-process jobs' caches  # fmt: skip
     results["first_calls"] = merge_first_calls(results["first_calls"])
+    results["second_process"] = second_processes(results["second_process"])
     results["linearity"] = linearity(results)
     results["targets"] = targets(results)
     for c in _cells(results):

@@ -78,6 +78,22 @@ def raise_for(key: tuple, out: Any, flags: jax.Array) -> Any:
     return check(out, flags, _MESSAGES[key])
 
 
+def messages_of(key: tuple) -> tuple[str, ...] | None:
+    """The messages `outputs_of` recorded under `key` (None if it did not run here)."""
+    return _MESSAGES.get(key)
+
+
+def remember(key: tuple, messages: tuple[str, ...] | None) -> None:
+    """Record `messages` under `key`, as `outputs_of` would (a program loaded from disk
+    by `jaxshade._tiered`, which was not traced in this process)."""
+    if messages is not None:
+        _MESSAGES[key] = tuple(messages)
+
+
+# The (get, put) pair `jaxshade._tiered.TieredJit` saves beside a program it keeps on disk.
+MESSAGES = (messages_of, remember)
+
+
 def check(out: Any, flags: jax.Array, messages: tuple[str, ...]) -> Any:
     """`out` after raising the first message whose flag (`flags` (k,) bool) is set:
     a RuntimeError for concrete flags, `equinox.error_if` on `out` for traced ones."""

@@ -213,4 +213,4 @@ def _draw_passes(statics, size, dyn, bg, time):
     return screen[0], targets
 
 
-_passes_jit = TieredJit(_passes_impl, static_argnums=(0, 1))  # see `jaxshade._tiered`
+_passes_jit = TieredJit(_passes_impl, (0, 1), state=_checks.MESSAGES)  # see `jaxshade._tiered`

@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike
 from ._antialias import antialias, edge_line, neighbours
 from ._cache import ensure_default_cache
 from ._camera import Camera
-from ._checks import error_if, outputs_of, raise_for
+from ._checks import MESSAGES, error_if, outputs_of, raise_for
 from ._compile import FragmentContext, Program, eval_fragment, eval_uniforms, eval_vertex
 from ._members import any_member
 from ._ops import canonical_name
@@ -956,7 +956,7 @@ def _render_traced(*args):
 # Compiled in tiers on the CPU (a quick first compile, the optimised one in the
 # background from the second call on): see `jaxshade._tiered`. Under a trace,
 # `_render_traced`.
-_render_jit = TieredJit(_render_impl, static_argnums=(0, 1, 2), traced=_render_traced)
+_render_jit = TieredJit(_render_impl, (0, 1, 2), traced=_render_traced, state=MESSAGES)
 
 
 def render(

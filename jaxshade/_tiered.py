@@ -12,9 +12,14 @@ background thread and replaces the quick one as soon as it is ready. A one-off r
 (the command line, `jaxshade demo`) pays the quick compile only; a loop of renders runs
 at full speed after a few frames.
 
-A marker in the persistent compilation cache's directory records that a program's
-optimised executable is cached there; a later process then loads that executable
-directly (a cache hit costs less than the quick compile).
+Each executable is also kept whole on disk (`jaxshade._execcache`, in the persistent
+cache's directory), keyed without tracing: a later process loads the optimised one if
+an earlier process made it, else the quick one, and traces nothing (explosion's first
+frame at 512² in a second process: 2.2-2.3 s -> 0.9-1.2 s, of which 0.6 s is the
+frame). Where the static arguments have no stable text, a marker in the persistent
+cache's directory records that a program's optimised executable is in JAX's cache; a
+later process then traces the draw and loads that executable (a cache hit costs less
+than the quick compile).
 
 Off with `JAXSHADE_TIERED=0` (every draw is compiled optimised on its first call), and
 on backends other than the CPU. `wait()` blocks until the background compiles are done
@@ -32,6 +37,7 @@ from typing import Any
 import jax
 from jax.core import Tracer
 
+from . import _execcache as execcache
 from ._xlaflags import COMPILER_OPTIONS, switch
 
 
@@ -40,7 +46,8 @@ QUICK_OPTIONS: dict[str, Any] = {"xla_cpu_use_fusion_emitters": False, **COMPILE
 OPTIMISED_OPTIONS: dict[str, Any] = dict(COMPILER_OPTIONS)  # otherwise XLA's defaults
 _PENDING: list[threading.Thread] = []
 _LOCK = threading.Lock()
-COUNTS = {"quick": 0, "optimised": 0, "background": 0}  # compiles made, for tests
+# Compiles made, executables loaded from and saved to disk (jaxshade._execcache): for tests.
+COUNTS = {"quick": 0, "optimised": 0, "background": 0, "loaded": 0, "saved": 0}
 
 
 def enabled() -> bool:
@@ -76,8 +83,10 @@ def _marker(lowered) -> str | None:
 
 
 class _Entry:
-    def __init__(self, exe, lowered, marker, optimised: bool):
+    def __init__(self, exe, lowered, marker, optimised: bool, abstract=None, disk=None):
         self.exe, self.lowered, self.marker, self.optimised = exe, lowered, marker, optimised
+        self.abstract = abstract  # the arguments as shapes, to lower later (loaded from disk)
+        self.disk = disk or {}  # tier -> file name in jaxshade._execcache (None: not kept)
         self.started = False
 
 
@@ -88,12 +97,20 @@ class TieredJit:
     executables by the static arguments and the dynamic ones' tree, shapes and dtypes,
     as `jax.jit` does; with tiers off, it is the plain `jax.jit`, and under a trace that
     `jit` or, if given, `traced(*args)` (the caller's choice of what to trace).
+
+    Each executable it compiles is also kept whole on disk (`jaxshade._execcache`), and
+    a later process loads it without tracing: the optimised one if it is there, else the
+    quick one. `state`, if given, is a pair (get, put) of what the trace leaves beside
+    the program that its caller needs (the checks' messages): `get(statics)` is saved
+    with the executable and `put(statics, value)` restores it on loading.
     """
 
-    def __init__(self, fun, static_argnums: tuple[int, ...], traced=None):
+    def __init__(self, fun, static_argnums: tuple[int, ...], traced=None, state=None):
         self.jit = jax.jit(fun, static_argnums=static_argnums)
         self.traced = traced
         self.static = frozenset(static_argnums)
+        self.name = f"{fun.__module__}.{fun.__qualname__}"
+        self.state = state
         self.entries: dict[Any, _Entry] = {}
 
     def __call__(self, *args):
@@ -107,31 +124,79 @@ class TieredJit:
             sig = tuple((x.shape, x.dtype, getattr(x, "weak_type", False)) for x in leaves)
         except AttributeError:  # a Python number among the arguments: jit converts it
             return self.jit(*args)
-        key = (tuple(a for i, a in enumerate(args) if i in self.static), tree, sig)
+        statics = tuple(a for i, a in enumerate(args) if i in self.static)
+        key = (statics, tree, sig)
         entry = self.entries.get(key)
         if entry is None:
-            entry = self.entries[key] = self._first(args)
+            entry = self.entries[key] = self._first(args, statics, tree, leaves)
         elif not entry.optimised and not entry.started:
-            self._optimise_in_background(entry)
+            self._optimise_in_background(entry, statics)
         return entry.exe(*dyn)
 
-    def _first(self, args) -> _Entry:
+    def _first(self, args, statics, tree, leaves) -> _Entry:
+        tiers = (("optimised", OPTIMISED_OPTIONS), ("quick", QUICK_OPTIONS))
+        on = execcache.directory() is not None
+        disk = {t: execcache.key(self.name, statics, tree, leaves, t, o) if on else None
+                for t, o in tiers}  # fmt: skip
+        for tier, _ in tiers:  # kept whole by an earlier process: no trace at all
+            digest = disk[tier]
+            found = execcache.load(digest) if digest is not None else None
+            if found is not None:
+                exe, state = found
+                if self.state is not None:
+                    self.state[1](statics, state)
+                COUNTS["loaded"] += 1
+                abstract = None if tier == "optimised" else self._abstract(args, tree, leaves)
+                return _Entry(exe, None, None, tier == "optimised", abstract, disk)
         lowered = self.jit.lower(*args)
         marker = _marker(lowered)
         if marker is not None and os.path.exists(marker):  # a cache hit: load it
             COUNTS["optimised"] += 1
-            return _Entry(lowered.compile(compiler_options=OPTIMISED_OPTIONS), None, marker, True)
+            exe = lowered.compile(compiler_options=OPTIMISED_OPTIONS)
+            self._save(disk["optimised"], exe, statics)
+            return _Entry(exe, None, marker, True, None, disk)
         COUNTS["quick"] += 1
-        return _Entry(lowered.compile(compiler_options=QUICK_OPTIONS), lowered, marker, False)
+        exe = lowered.compile(compiler_options=QUICK_OPTIONS)
+        self._save(disk["quick"], exe, statics)
+        return _Entry(exe, lowered, marker, False, None, disk)
 
-    def _optimise_in_background(self, entry: _Entry) -> None:
-        entry.started = True
-        lowered = entry.lowered
+    def _abstract(self, args, tree, leaves) -> tuple:
+        """`args` with the dynamic arrays replaced by their shapes (for a later `lower`)."""
+        shapes = [
+            jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=getattr(x, "weak_type", False))
+            for x in leaves
+        ]
+        dyn = iter(jax.tree_util.tree_unflatten(tree, shapes))
+        return tuple(a if i in self.static else next(dyn) for i, a in enumerate(args))
+
+    def _save(self, digest: str | None, exe, statics) -> None:
+        """Write `exe` to the disk cache in a background thread (waited for at exit)."""
+        if digest is None or execcache.directory() is None:
+            return
+        state = self._state_of(statics)
 
         def run():
+            if execcache.save(digest, exe, state):
+                COUNTS["saved"] += 1
+
+        _start(run, "jaxshade-save")
+
+    def _optimise_in_background(self, entry: _Entry, statics) -> None:
+        entry.started = True
+        lowered, abstract = entry.lowered, entry.abstract
+
+        def run():
+            nonlocal lowered
+            if lowered is None:  # loaded from disk, never traced here
+                assert abstract is not None  # kept for this (`_first`)
+                lowered = self.jit.lower(*abstract)
+                entry.marker = _marker(lowered)
             exe = lowered.compile(compiler_options=OPTIMISED_OPTIONS)
-            entry.exe, entry.optimised, entry.lowered = exe, True, None
+            entry.exe, entry.optimised, entry.lowered, entry.abstract = exe, True, None, None
             COUNTS["background"] += 1
+            digest = entry.disk.get("optimised")
+            if digest is not None and execcache.save(digest, exe, self._state_of(statics)):
+                COUNTS["saved"] += 1
             if entry.marker is not None:
                 try:
                     os.makedirs(os.path.dirname(entry.marker), exist_ok=True)
@@ -140,9 +205,16 @@ class TieredJit:
                 except OSError:  # an unwritable cache: the next process compiles again
                     pass
 
-        # Waited for at exit (`atexit`: XLA must not be compiling while the interpreter
-        # shuts down), which also leaves the optimised executable in the cache.
-        t = threading.Thread(target=run, name="jaxshade-optimise", daemon=True)
-        with _LOCK:
-            _PENDING.append(t)
-        t.start()
+        _start(run, "jaxshade-optimise")
+
+    def _state_of(self, statics):
+        return self.state[0](statics) if self.state is not None else None
+
+
+def _start(run, name: str) -> None:
+    # Waited for at exit (`atexit`: XLA must not be compiling while the interpreter shuts
+    # down), which also leaves the optimised executable in the cache.
+    t = threading.Thread(target=run, name=name, daemon=True)
+    with _LOCK:
+        _PENDING.append(t)
+    t.start()

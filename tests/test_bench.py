@@ -175,6 +175,10 @@ def _fake_results():
                          "first_call_s": 3.5, "second_call_s": 0.1},
                         {"effect": "portal", "size": 512, "first_call_s": 5.5,
                          "mesh": "own scene (render_scene; 2 triangles)", "second_call_s": 0.1}],
+        "second_process": [{"effect": "waves", "mesh": "m", "cached_first_s": 3.0,
+                            "second_process_s": 0.6},
+                           {"effect": "portal", "mesh": "m", "cached_first_s": 5.0,
+                            "second_process_s": 1.4}],
         "adversarial_checks": [
             {"scene": "subpixel", "note": "n", "size": 32, "triangles": 10, "mismatch": 0,
              "ambiguous_differ": 0, "ambiguous": 0, "ids_jaxshade": 5, "ids_reference": 5,
@@ -202,6 +206,7 @@ def test_targets_and_linearity():
     assert status["first call, every single-pass effect, 512²"] == "MISS"  # waves at 3.5 s
     assert status["first call, every multi-pass effect, 512²"] == "PASS"  # portal at 5.5 s
     assert status["forward Lambert / llvmpipe at 1,280 triangles"] == "MISS"  # 3.5x
+    assert status["first call in a second process, every effect, 512²"] == "MISS"  # portal
     assert status["forward cel shading / Lambert, same mesh and size"] == "MISS"  # 1.8x
     # the worst batch kind: 8 times, 1 / 0.9 of its sequential calls (the cameras pass)
     assert status["vmap of 8 views / as many sequential calls"] == "MISS"
@@ -210,6 +215,8 @@ def test_targets_and_linearity():
     assert value["forward cel shading / Lambert, same mesh and size"] == pytest.approx(1.8)
     assert value["vmap of 8 views / as many sequential calls"] == pytest.approx(1 / 0.9)
     assert where["vmap of 8 views / as many sequential calls"] == "worst: 8 times"
+    assert value["first call in a second process, every effect, 512²"] == pytest.approx(1.4)
+    assert where["first call in a second process, every effect, 512²"] == "worst: portal"
     del res["batch"]["kinds"]  # an earlier run's results: the cameras alone
     batch = {t["target"]: t for t in _bench.targets(res)}
     batch = batch["vmap of 8 views / as many sequential calls"]
@@ -238,10 +245,35 @@ def test_first_call_samples_merge_into_medians_with_their_range():
     rows = _bench._first_rows({"first_calls": list(merged.values())})
     assert ["waves", "m", "2.60 (2.40-3.20)"] == rows[-1][:3]
     jobs = _bench.plan(False, (512,), with_cel=True)
-    firsts = [j.spec for j in jobs if j.kind == "first-call"]
+    firsts = [j.spec for j in jobs if j.kind == "first-call" and "process" not in j.spec]
     assert {s["sample"] for s in firsts} == set(range(_bench.FIRST_CALL_SAMPLES))
     assert "cel-shading" in {s["effect"] for s in firsts}
     assert firsts[0]["effect"] != firsts[1]["effect"]  # round-robin over the effects
+    # Then every effect twice with a cache of its own, the process filling it first.
+    later = [j.spec for j in jobs if j.kind == "first-call" and "process" in j.spec]
+    assert {s["effect"] for s in later} == {s["effect"] for s in firsts}
+    for effect in {s["effect"] for s in later}:
+        pair = [s for s in later if s["effect"] == effect]
+        assert [s["process"] for s in pair] == [1, 2] and pair[0]["cache"] == pair[1]["cache"]
+    assert len({s["cache"] for s in later}) == len(later) // 2
+
+
+def test_second_process_pairs_merge_per_effect():
+    samples = [
+        {"effect": "waves", "process": 1, "mesh": "m", "first_call_s": 2.5},
+        {"effect": "fog", "process": 1, "mesh": "s", "first_call_s": 5.0},
+        {"effect": "waves", "process": 2, "mesh": "m", "first_call_s": 0.4},
+        {"effect": "fog", "process": 2, "error": "boom"},
+    ]  # fmt: skip
+    merged = {f["effect"]: f for f in _bench.second_processes(samples)}
+    assert merged["waves"]["second_process_s"] == 0.4
+    assert merged["waves"]["cached_first_s"] == 2.5
+    assert merged["fog"]["error"] == "boom"
+    rows = _bench._first_rows({
+        "first_calls": [{"effect": "waves", "mesh": "m", "first_call_s": 2.6, "second_call_s": 0.1},
+                        {"effect": "fog", "mesh": "s", "first_call_s": 5.2, "second_call_s": 0.3}],
+        "second_process": list(merged.values())})  # fmt: skip
+    assert rows[0][-1] == "0.40" and rows[1][-1] == "error"
 
 
 def test_markdown_and_text_report(tmp_path):
@@ -252,7 +284,7 @@ def test_markdown_and_text_report(tmp_path):
     for needle in ("# jaxshade benchmarks", "## Machine", "CPU:", "RAM:", "jax ", "OpenGL",
                    "## Results", "| effect | tris |", "## Targets", "PASS", "MISS",
                    "## Linearity", "## Adversarial", "subpixel", "error: boom", "a note",
-                   "2024-01-01"):  # fmt: skip
+                   "2024-01-01", "second process s"):  # fmt: skip
         assert needle in text, needle
     assert "| 8 times | 500.0 | 450.0 | 0.90 |" in text  # a row per batch kind
     report = _bench.format_report(res)

@@ -1,6 +1,8 @@
 """Tiered compilation (jaxshade._tiered): a quick first compile, the optimised executable
-built in the background from the second call on, the same images from both, a marker
-that lets a later process load the optimised one, and the plain jit under a trace."""
+built in the background from the second call on, the same images from both, executables
+kept whole on disk that a later process loads without tracing (jaxshade._execcache), a
+marker that lets it load the optimised one from JAX's cache otherwise, and the plain jit
+under a trace."""
 
 import os
 
@@ -10,7 +12,7 @@ import pytest
 from shaders import Lambert
 
 import jaxshade as js
-from jaxshade import _render, _tiered
+from jaxshade import _checks, _execcache, _passes, _render, _tiered
 
 
 SIZE = (20, 16)
@@ -23,13 +25,23 @@ def tiers(monkeypatch, tmp_path):
     monkeypatch.setenv("JAXSHADE_TIERED", "1")
     old_dir = jax.config.jax_compilation_cache_dir  # pyright: ignore[reportAttributeAccessIssue]
     jax.config.update("jax_compilation_cache_dir", str(tmp_path))
-    monkeypatch.setattr(_render, "_render_jit", _tiered.TieredJit(_render._render_impl, (0, 1, 2)))
+    monkeypatch.setattr(_render, "_render_jit", _fresh_render_jit())
+    monkeypatch.setattr(_passes, "_passes_jit", _fresh_passes_jit())
     # The optimised tier with fusion emitters on whatever the process's XLA_FLAGS, so that
     # its executable really differs from the quick one.
     monkeypatch.setattr(_tiered, "OPTIMISED_OPTIONS", {"xla_cpu_use_fusion_emitters": True})
     yield tmp_path
     _tiered.wait()
     jax.config.update("jax_compilation_cache_dir", old_dir)
+
+
+def _fresh_render_jit():
+    """`render`'s tiered jit as a new process starts it: no executable in memory."""
+    return _tiered.TieredJit(_render._render_impl, (0, 1, 2), state=_checks.MESSAGES)
+
+
+def _fresh_passes_jit():
+    return _tiered.TieredJit(_passes._passes_impl, (0, 1), state=_checks.MESSAGES)
 
 
 def close(a, b):
@@ -70,6 +82,107 @@ def test_quick_then_optimised_same_images_no_retrace(tiers):
     close(third, _plain(shader, mesh, {"ambient": 0.3}))
 
 
+def test_a_later_process_loads_the_whole_draw_without_tracing(tiers):
+    shader, mesh = Lambert(), js.meshes.icosphere(1)
+    first = np.asarray(js.render(shader, mesh, CAM, SIZE))
+    _tiered.wait()  # the quick executable is written in the background
+    assert len(os.listdir(tiers / "jaxshade-exec")) == 1
+    # A new process starts with an empty table of executables: a fresh TieredJit.
+    _render._render_jit = _fresh_render_jit()
+    counts, traces = dict(_tiered.COUNTS), _render.TRACES["render"]
+    again = np.asarray(js.render(shader, mesh, CAM, SIZE))
+    assert _tiered.COUNTS["loaded"] == counts["loaded"] + 1
+    assert _render.TRACES["render"] == traces  # not traced, not compiled
+    assert _tiered.COUNTS["quick"] == counts["quick"]
+    assert _tiered.COUNTS["optimised"] == counts["optimised"]
+    np.testing.assert_array_equal(again, first)  # the same (quick) executable
+    lit = np.asarray(js.render(shader, mesh, CAM, SIZE, params={"ambient": 0.4}))
+    _tiered.wait()  # its second call optimises it: lowered from the arguments' shapes
+    assert _tiered.COUNTS["background"] == counts["background"] + 1
+    assert len(os.listdir(tiers / "jaxshade-exec")) == 2  # the optimised one beside it
+    _render._render_jit = _fresh_render_jit()  # a third process: the optimised one
+    brighter = np.asarray(js.render(shader, mesh, CAM, SIZE, params={"ambient": 0.4}))
+    assert _tiered.COUNTS["loaded"] == counts["loaded"] + 2
+    close(brighter, lit)
+    close(brighter, _plain(shader, mesh, {"ambient": 0.4}))
+    assert not np.allclose(brighter, first)  # the parameter is still an input
+
+
+def test_a_loaded_draw_still_raises_its_checks(tiers, monkeypatch):
+    # The checks' messages are recorded while the program is traced (jaxshade._checks);
+    # a program loaded from disk is not, so they are saved beside it.
+    from test_composite import soup
+    from test_states import VCOLOR
+
+    mesh, *_ = soup(40, seed=5)
+    p = js.Pass(VCOLOR, mesh, blending="additive", depth_write=False, antialias=False,
+                max_fragments=16)  # fmt: skip
+    with pytest.raises(RuntimeError, match=r"more than max_fragments=16 fragments"):
+        js.render_passes([p], (21, 15))
+    _tiered.wait()
+    _passes._passes_jit = _fresh_passes_jit()
+    monkeypatch.setattr(_checks, "_MESSAGES", {})  # a new process: nothing traced
+    counts = dict(_tiered.COUNTS)
+    with pytest.raises(RuntimeError, match=r"more than max_fragments=16 fragments"):
+        js.render_passes([p], (21, 15))
+    assert _tiered.COUNTS["loaded"] == counts["loaded"] + 1
+
+
+def test_a_damaged_file_is_compiled_again_and_a_cache_turned_off_is_not_read(tiers):
+    shader, mesh = Lambert(), js.meshes.icosphere(1)
+    first = np.asarray(js.render(shader, mesh, CAM, SIZE))
+    _tiered.wait()
+    [name] = os.listdir(tiers / "jaxshade-exec")
+    (tiers / "jaxshade-exec" / name).write_bytes(b"not an executable")
+    _render._render_jit = _fresh_render_jit()
+    counts = dict(_tiered.COUNTS)
+    np.testing.assert_array_equal(np.asarray(js.render(shader, mesh, CAM, SIZE)), first)
+    assert _tiered.COUNTS["quick"] == counts["quick"] + 1  # compiled again...
+    _tiered.wait()
+    assert _execcache.load(name) is not None  # ...and written whole again
+    assert not [f for f in os.listdir(tiers / "jaxshade-exec") if f.startswith(".tmp")]
+    # JAX's cache turned off (what `jaxshade bench` does, so that its first calls are
+    # real compiles): the file is there but neither read nor written.
+    was_on = jax.config.jax_enable_compilation_cache  # pyright: ignore[reportAttributeAccessIssue]
+    jax.config.update("jax_enable_compilation_cache", False)
+    try:
+        _render._render_jit = _fresh_render_jit()
+        counts = dict(_tiered.COUNTS)
+        js.render(shader, mesh, CAM, SIZE)
+        _tiered.wait()
+        assert _tiered.COUNTS["quick"] == counts["quick"] + 1
+        assert _tiered.COUNTS["loaded"] == counts["loaded"]
+        assert _tiered.COUNTS["saved"] == counts["saved"]
+    finally:
+        jax.config.update("jax_enable_compilation_cache", was_on)
+    jax.config.update("jax_compilation_cache_dir", None)
+    assert _execcache.directory() is None  # no persistent cache: no directory either
+
+
+def test_the_disk_key_changes_with_what_the_program_depends_on(monkeypatch):
+    # Without pixels: equal statics give one text, any difference that `jax.jit` would
+    # see gives another; unknown statics are not cached at all.
+    a = _render.render_args(Lambert(), js.meshes.icosphere(1), CAM, SIZE, None, None,
+                            (0, 0, 0, 1), 0.0, None, None, True)  # fmt: skip
+    b = _render.render_args(Lambert(), js.meshes.icosphere(1), CAM, SIZE, None, None,
+                            (0, 0, 0, 1), 0.0, None, None, False)  # fmt: skip
+    leaves, tree = jax.tree_util.tree_flatten(list(a[3:]))
+
+    def key(statics, leaves=leaves, options=None):
+        return _execcache.key("f", statics, tree, leaves, "quick", options or {"o": 1})
+
+    base = key(a[:3])
+    assert base == key(a[:3]) and base is not None  # a new shader instance: the same key
+    assert key(b[:3]) != base  # other render states (antialias off)
+    assert key((a[0], (12, 12), a[2])) != base  # another size
+    assert key(a[:3], leaves=[np.zeros((1,) + np.shape(x), np.float32) for x in leaves]) != base
+    assert key(a[:3], options={"o": 2}) != base  # the other tier's compiler options
+    assert key(a[:3] + (object(),)) is None  # no stable text: not kept on disk
+    monkeypatch.setattr(_execcache, "_SOURCE", ["another version of jaxshade"])
+    assert key(a[:3]) != base
+    assert _execcache.stable(1) != _execcache.stable(1.0) != _execcache.stable("1")
+
+
 def test_marker_loads_the_optimised_executable_directly(tiers):
     shader, mesh = Lambert(), js.meshes.icosphere(1)
     js.render(shader, mesh, CAM, SIZE)
@@ -77,8 +190,11 @@ def test_marker_loads_the_optimised_executable_directly(tiers):
     _tiered.wait()
     markers = os.listdir(tiers / "jaxshade-optimised")
     assert len(markers) == 1
-    # A new process would start with an empty table of executables: a fresh TieredJit.
-    _render._render_jit = _tiered.TieredJit(_render._render_impl, (0, 1, 2))
+    # Without the executables kept whole (statics with no stable text), a new process
+    # traces the draw and loads the optimised executable from JAX's cache.
+    for name in os.listdir(tiers / "jaxshade-exec"):
+        os.remove(tiers / "jaxshade-exec" / name)
+    _render._render_jit = _fresh_render_jit()
     counts = dict(_tiered.COUNTS)
     img = np.asarray(js.render(shader, mesh, CAM, SIZE))
     assert _tiered.COUNTS["optimised"] == counts["optimised"] + 1

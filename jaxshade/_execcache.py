@@ -1,0 +1,231 @@
+"""Whole compiled draws on disk, so that a later process skips tracing them too.
+
+JAX's persistent compilation cache skips XLA's compile, but a new process still traces
+and lowers the draw to find its key: for the multi-pass effects that is most of a
+second process's first call (explosion: 1.7 s of tracing and 0.95 s of lowering for a
+0.3 s load). So the tiered draws (`jaxshade._tiered`) also keep each executable they
+compile here, serialized whole (`jax.experimental.serialize_executable`), under a key
+computed without tracing:
+
+- the drawing function's name and the *static* arguments, written out by `stable`
+  (which knows how `Program` and jaxshade's frozen dataclasses compare: equal keys
+  only for statics that `jax.jit` would also treat as equal, so the same program);
+- the dynamic arguments' tree, shapes, dtypes, weak types and devices;
+- the source of every file of the jaxshade package, and the versions of the packages
+  whose code is traced (jax, jaxlib, equinox, numpy);
+- the backend (platform, its version, the devices), `XLA_FLAGS`, JAX's configuration
+  values that change a trace, and the compiler options of the tier.
+
+A static argument `stable` does not know makes the draw uncached here (it is traced as
+before). A file that cannot be read or loaded is ignored and replaced. Files are
+written whole (a temporary file renamed into place). It lives in the persistent
+cache's directory (`jaxshade-exec/`), so `JAXSHADE_NO_CACHE=1` turns it off too.
+
+Loading a serialized executable runs whatever it holds: like JAX's own cache, this
+directory must be one only you write to.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import importlib.metadata
+import os
+import pickle
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+
+FORMAT = 1  # the payload's layout: a new value makes every older file a miss
+_PACKAGES = ("jax", "jaxlib", "equinox", "numpy")
+# JAX settings that only say where or whether to cache, log or report: not part of a key.
+_NOT_KEYED = ("cache", "log_", "explain", "traceback", "source_url", "hlo_source", "pgle",
+              "share_binary", "debug_leaked", "captured_constants")  # fmt: skip
+_SOURCE: list[str] = []  # the package's source digest, computed once
+_VERSIONS: list[tuple[str, str | None]] = []  # (package, version), read once
+
+
+class Unstable(TypeError):
+    """A static argument with no stable text (its draw is not cached on disk)."""
+
+
+def stable(obj: Any) -> str:
+    """A text for `obj`, the same in every process, that two objects share only if they
+    are equal (unequal texts for equal objects only cost a miss): type-tagged `repr`s of
+    Python scalars and strings, NumPy values by dtype, shape and bytes, tuples, lists,
+    dicts and frozensets element by element, a `Program` by its comparison key, and a
+    frozen dataclass of jaxshade by the fields it compares. Anything else raises
+    `Unstable`."""
+    from ._compile import Program
+
+    if obj is None or isinstance(obj, bool | int | float | complex | str | bytes):
+        return f"{type(obj).__name__}:{obj!r}"
+    if isinstance(obj, tuple | list):
+        return f"{type(obj).__name__}(" + ",".join(stable(x) for x in obj) + ")"
+    if isinstance(obj, dict):
+        items = sorted((stable(k), stable(v)) for k, v in obj.items())
+        return "dict(" + ",".join(f"{k}={v}" for k, v in items) + ")"
+    if isinstance(obj, frozenset):
+        return "frozenset(" + ",".join(sorted(stable(x) for x in obj)) + ")"
+    if isinstance(obj, np.ndarray | np.generic):
+        a = np.asarray(obj)
+        return f"ndarray:{a.dtype.str}:{a.shape}:{hashlib.sha256(a.tobytes()).hexdigest()}"
+    if isinstance(obj, Program):  # compared by its key (the listing's sites are not in it)
+        return "Program" + stable(obj.key)
+    cls = type(obj)
+    params = getattr(cls, "__dataclass_params__", None)
+    if (
+        params is not None
+        and params.frozen
+        and params.eq
+        and cls.__module__.startswith("jaxshade.")
+        and _generated_eq(cls)
+    ):
+        fields = [f for f in dataclasses.fields(obj) if f.compare]
+        inner = ",".join(f"{f.name}={stable(getattr(obj, f.name))}" for f in fields)
+        return f"{cls.__module__}.{cls.__qualname__}({inner})"
+    raise Unstable(f"no stable text for a {cls.__module__}.{cls.__qualname__}")
+
+
+def _generated_eq(cls: type) -> bool:
+    """Whether `cls` compares with the `__eq__` `dataclasses` wrote (field by field), not
+    one of its own (the generated one is compiled from a string)."""
+    code = getattr(cls.__dict__.get("__eq__"), "__code__", None)
+    return code is not None and code.co_filename == "<string>"
+
+
+def _source_digest() -> str:
+    if not _SOURCE:
+        root = Path(__file__).resolve().parent
+        h = hashlib.sha256()
+        for p in sorted(root.rglob("*.py")):
+            h.update(p.relative_to(root).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
+        _SOURCE.append(h.hexdigest())
+    return _SOURCE[0]
+
+
+def _versions() -> tuple:
+    if not _VERSIONS:
+        for name in _PACKAGES:
+            try:
+                _VERSIONS.append((name, importlib.metadata.version(name)))
+            except importlib.metadata.PackageNotFoundError:
+                _VERSIONS.append((name, None))
+    return tuple(_VERSIONS)
+
+
+def _environment() -> str:
+    versions = _versions()
+    backend = jax.devices()[0].client
+    devices = tuple((d.id, d.platform, d.device_kind) for d in jax.devices())
+    config = tuple(
+        (name, repr(value))
+        for name, value in sorted(jax.config.values.items())
+        if not any(word in name for word in _NOT_KEYED)
+    )
+    return repr((versions, backend.platform, backend.platform_version, devices,
+                 os.environ.get("XLA_FLAGS", ""), config))  # fmt: skip
+
+
+def _placement(x: Any) -> Any:
+    sharding = getattr(x, "sharding", None)
+    if sharding is None or not getattr(x, "committed", False):
+        return None
+    return tuple(sorted(d.id for d in sharding.device_set))
+
+
+def key(name: str, statics: tuple, tree: Any, leaves: list, tier: str, options: dict) -> str | None:
+    """The file name (a hex digest) of a draw's executable, or None (`Unstable` statics).
+
+    `name`: the drawing function's qualified name; `statics`: its static arguments;
+    `tree`, `leaves`: the dynamic arguments flattened; `tier`, `options`: the tier's
+    name and compiler options."""
+    try:
+        text = stable(statics)
+    except Unstable:
+        return None
+    sig = tuple(
+        (tuple(np.shape(x)), str(x.dtype), bool(getattr(x, "weak_type", False)), _placement(x))
+        for x in leaves
+    )
+    opts = sorted((k, repr(v)) for k, v in options.items())
+    parts = (FORMAT, name, text, str(tree), sig, tier, opts, _source_digest(), _environment())
+    return hashlib.sha256(repr(parts).encode()).hexdigest()
+
+
+def directory() -> str | None:
+    """`<persistent cache>/jaxshade-exec`, or None without a persistent cache (no
+    directory, or JAX's cache turned off: `jax_enable_compilation_cache`)."""
+    cache = getattr(jax.config, "jax_compilation_cache_dir", None)
+    if not cache or not getattr(jax.config, "jax_enable_compilation_cache", True):
+        return None
+    return os.path.join(cache, "jaxshade-exec")
+
+
+def load(digest: str) -> tuple[Any, Any] | None:
+    """(compiled executable, the state saved beside it) from the file `digest`, or None
+    (no directory, no file, or one that does not load: it is then removed)."""
+    folder = directory()
+    if folder is None:
+        return None
+    path = os.path.join(folder, digest)
+    try:
+        with open(path, "rb") as f:
+            payload = pickle.load(f)
+    except FileNotFoundError:
+        return None
+    except Exception:  # noqa: BLE001 - a damaged or foreign file: compile instead
+        _remove(path)
+        return None
+    try:
+        from jax.experimental.serialize_executable import deserialize_and_load
+
+        if payload["format"] != FORMAT:
+            raise ValueError("another format")
+        exe = deserialize_and_load(payload["exe"], payload["in_tree"], payload["out_tree"])
+    except Exception:  # noqa: BLE001 - not loadable here: compile instead
+        _remove(path)
+        return None
+    return exe, payload["state"]
+
+
+def save(digest: str, compiled: Any, state: Any) -> bool:
+    """Write `compiled` (a `jax.stages.Compiled`) and `state` (picklable) to the file
+    `digest`, whole or not at all. False when it could not (no directory, an executable
+    that does not serialize, an unwritable directory)."""
+    folder = directory()
+    if folder is None:
+        return False
+    try:
+        from jax.experimental.serialize_executable import serialize
+
+        exe, in_tree, out_tree = serialize(compiled)
+        payload = {"format": FORMAT, "exe": exe, "in_tree": in_tree, "out_tree": out_tree,
+                   "state": state}  # fmt: skip
+        data = pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception:  # noqa: BLE001 - e.g. an executable with constants: uncached
+        return False
+    try:
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+            os.replace(tmp, os.path.join(folder, digest))
+        except BaseException:
+            _remove(tmp)
+            raise
+    except OSError:
+        return False
+    return True
+
+
+def _remove(path: str) -> None:
+    try:
+        os.remove(path)
+    except OSError:
+        pass
