@@ -1264,6 +1264,20 @@ def targets(results: dict) -> list[dict]:
 # Machine description and output
 
 
+def speed_witness_ms(repeats: int = 5) -> float:
+    """Milliseconds of a fixed pure-Python loop (300,000 multiply-adds), the median of
+    `repeats`: how fast this machine runs right now. The 2-core benchmark machine reads
+    about 15 ms in its fast state and 25-40 ms in its slow one, and first calls (tracing
+    is Python) scale with it; compare runs by it."""
+    times = []
+    for _ in range(repeats):
+        t0, acc = time.perf_counter(), 0
+        for i in range(300_000):
+            acc += i * i
+        times.append((time.perf_counter() - t0) * 1e3)
+    return round(statistics.median(times), 1)
+
+
 def machine_info() -> dict:
     """CPU model, cores, RAM, OS, Python, jax versions, GL renderer, load average."""
     info: dict[str, Any] = {}
@@ -1311,6 +1325,7 @@ def machine_info() -> dict:
         info["load_average"] = [round(x, 2) for x in os.getloadavg()]
     except OSError:
         info["load_average"] = None
+    info["speed_witness_ms"] = speed_witness_ms()
     from . import _heap, _xlaflags
 
     info["settings"] = f"XLA flag {_xlaflags.STATUS}; heap {_heap.STATUS}"
@@ -1600,6 +1615,9 @@ def write_markdown(results: dict, path: str) -> None:
         f"- OpenGL peer: {m.get('gl')}",
         f"- Load average at start / end: {m.get('load_average')} / "
         f"{results.get('load_average_end')}",
+        f"- Speed witness (`_bench.speed_witness_ms`, a fixed Python loop) at start / end: "
+        f"{m.get('speed_witness_ms')} / {results.get('speed_witness_end_ms')} ms (about 15 "
+        "when the 2-core benchmark machine is fast)",
         f"- jaxshade's process settings (jaxshade._xlaflags, jaxshade._heap): "
         f"{m.get('settings', '?')}",
         "",
@@ -1747,6 +1765,7 @@ def main(
         results["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     except OSError:
         results["load_average_end"] = None
+    results["speed_witness_end_ms"] = speed_witness_ms()
     results["wall_s"] = time.perf_counter() - t_start
     if out:  # the files first: a closed stdout must not lose them
         with open(out, "w") as f:

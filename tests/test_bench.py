@@ -284,7 +284,7 @@ def test_markdown_and_text_report(tmp_path):
     for needle in ("# jaxshade benchmarks", "## Machine", "CPU:", "RAM:", "jax ", "OpenGL",
                    "## Results", "| effect | tris |", "## Targets", "PASS", "MISS",
                    "## Linearity", "## Adversarial", "subpixel", "error: boom", "a note",
-                   "2024-01-01", "second process s"):  # fmt: skip
+                   "2024-01-01", "second process s", "Speed witness"):  # fmt: skip
         assert needle in text, needle
     assert "| 8 times | 500.0 | 450.0 | 0.90 |" in text  # a row per batch kind
     report = _bench.format_report(res)
