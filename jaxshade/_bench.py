@@ -975,10 +975,13 @@ def _worker_main(argv: Sequence[str]) -> int:
     import jax
 
     jax.config.update("jax_enable_compilation_cache", False)  # first calls compile for real
+    witness = speed_witness_ms(3)  # how fast the machine ran as this job started
+    res: dict[str, Any]
     try:
         res = WORKERS[args.worker](json.loads(args.spec))
     except Exception as exc:
         res = {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
+    res["speed_witness_ms"] = witness
     with open(args.result, "w") as f:
         json.dump(res, f)
     return 0
@@ -1332,6 +1335,14 @@ def machine_info() -> dict:
     return info
 
 
+def _spread(results: dict) -> str:
+    """'median m (lo-hi) over n' of the jobs' speed witnesses, or '?'."""
+    w = [x for x in results.get("speed_witness_jobs", []) if x is not None]
+    if not w:
+        return "?"
+    return f"median {statistics.median(w):.1f} ({min(w):.1f}-{max(w):.1f}) over {len(w)}"
+
+
 def _ms(x: float | None) -> str:
     return "-" if x is None else f"{1000 * x:.1f}"
 
@@ -1615,9 +1626,9 @@ def write_markdown(results: dict, path: str) -> None:
         f"- OpenGL peer: {m.get('gl')}",
         f"- Load average at start / end: {m.get('load_average')} / "
         f"{results.get('load_average_end')}",
-        f"- Speed witness (`_bench.speed_witness_ms`, a fixed Python loop) at start / end: "
-        f"{m.get('speed_witness_ms')} / {results.get('speed_witness_end_ms')} ms (about 15 "
-        "when the 2-core benchmark machine is fast)",
+        f"- Speed witness (`_bench.speed_witness_ms`, a fixed Python loop; about 15 ms when "
+        f"the 2-core benchmark machine is fast): {m.get('speed_witness_ms')} ms at the start, "
+        f"{results.get('speed_witness_end_ms')} at the end, {_spread(results)} in the jobs",
         f"- jaxshade's process settings (jaxshade._xlaflags, jaxshade._heap): "
         f"{m.get('settings', '?')}",
         "",
@@ -1715,6 +1726,7 @@ def main(
         "cells": [],
         "first_calls": [],
         "second_process": [],
+        "speed_witness_jobs": [],
         "adversarial_checks": [],
         "adversarial_times": [],
     }
@@ -1723,6 +1735,7 @@ def main(
     for job in bar:
         bar.set_postfix_str(job.label)
         res = run_job(job.kind, job.spec)
+        results["speed_witness_jobs"].append(res.get("speed_witness_ms"))
         if "error" in res:
             tqdm.write(f"{job.label}: {res['error']}", file=sys.stderr)
             notes.append(f"{job.label} failed: {res['error']}")

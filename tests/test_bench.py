@@ -186,7 +186,7 @@ def _fake_results():
         "adversarial_times": [
             {"scene": "subpixel", "note": "1M", "size": 512, "triangles": 10**6,
              "first_call_s": 5.0, "times": {"scene": {"median": 1.5}}, "over_standard": 9.0}],
-        "notes": ["a note"],
+        "notes": ["a note"], "speed_witness_jobs": [30.0, None, 14.0, 20.0],
     }  # fmt: skip
     res["linearity"] = _bench.linearity(res)
     res["targets"] = _bench.targets(res)
@@ -284,7 +284,8 @@ def test_markdown_and_text_report(tmp_path):
     for needle in ("# jaxshade benchmarks", "## Machine", "CPU:", "RAM:", "jax ", "OpenGL",
                    "## Results", "| effect | tris |", "## Targets", "PASS", "MISS",
                    "## Linearity", "## Adversarial", "subpixel", "error: boom", "a note",
-                   "2024-01-01", "second process s", "Speed witness"):  # fmt: skip
+                   "2024-01-01", "second process s", "Speed witness",
+                   "median 20.0 (14.0-30.0) over 3 in the jobs"):  # fmt: skip
         assert needle in text, needle
     assert "| 8 times | 500.0 | 450.0 | 0.90 |" in text  # a row per batch kind
     report = _bench.format_report(res)
