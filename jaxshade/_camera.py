@@ -26,8 +26,21 @@ def _concrete(x) -> np.ndarray | None:
         return None
 
 
+def _f32(x) -> jax.Array:
+    """`x` as a float32 JAX array. Host data (numbers, tuples, NumPy) is converted by
+    NumPy first: `jnp.asarray(x, jnp.float32)` of a tuple of Python floats converts
+    float64 on the device, a small XLA program compiled in every new process (0.15 s of
+    render-to-texture's first frame in a second process went to its cameras')."""
+    if not isinstance(x, jax.Array):
+        try:
+            return jnp.asarray(np.asarray(x, np.float32))
+        except (TypeError, ValueError, jax.errors.JAXTypeError):  # e.g. a tracer in a tuple
+            pass
+    return jnp.asarray(x, jnp.float32)
+
+
 def _vec3(name: str, v) -> jax.Array:
-    arr = jnp.asarray(v, jnp.float32)
+    arr = _f32(v)
     if arr.shape != (3,):
         raise ValueError(f"Camera: `{name}` must be 3 numbers (x, y, z), got shape {arr.shape}")
     return arr
@@ -89,7 +102,7 @@ class Camera:
 
     @classmethod
     def _build(cls, eye, target, up, fov_y, aspect, near, far, width, ortho: bool) -> Camera:
-        f32 = lambda x: jnp.asarray(x, jnp.float32)
+        f32 = _f32
         cam = cls(_vec3("eye", eye), _vec3("target", target), _vec3("up", up), f32(fov_y),
                   f32(aspect), f32(near), f32(far), f32(width), ortho)  # fmt: skip
         cam._validate()

@@ -281,6 +281,28 @@ def test_nan_and_inf_vertices_are_skipped_without_nan_in_image():
     assert (np.abs(img - clean).max(-1) > 1e-6).mean() < 0.2  # only the bad triangles differ
 
 
+def test_a_camera_of_host_numbers_is_converted_on_the_host(monkeypatch):
+    # jnp.asarray(tuple, float32) converts float64 on the device, a small XLA program
+    # compiled in every new process (0.15 s of a second process's first frame): host
+    # data goes through NumPy, JAX arrays and tracers (in a tuple too) as before.
+    from jaxshade import _camera
+
+    calls = []
+    real = _camera.jnp.asarray
+    monkeypatch.setattr(
+        _camera.jnp, "asarray", lambda x, *a: (calls.append((x, a)), real(x, *a))[1]
+    )
+    cam = js.Camera.look_at(eye=(0.0, 0.5, 3.0), fov_y=40)
+    assert len(calls) == 8 and all(
+        isinstance(x, np.ndarray) and x.dtype == np.float32 and not a for x, a in calls
+    )
+    assert cam.eye.dtype == jnp.float32 and cam.fov_y.dtype == jnp.float32
+    np.testing.assert_array_equal(np.asarray(cam.eye), [0.0, 0.5, 3.0])
+    calls.clear()
+    g = jax.grad(lambda x: js.Camera.look_at(eye=(x, 0.5, 3.0)).view_matrix()[0, 0])(0.3)
+    assert np.isfinite(float(g)) and any(a for _, a in calls)  # the traced eye: jax.numpy
+
+
 def test_camera_and_shader_type_errors():
     with pytest.raises(TypeError, match="must be a jaxshade.Shader instance"):
         js.render(Lambert, SPHERE, CAM, (8, 8))
