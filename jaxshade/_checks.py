@@ -27,7 +27,14 @@ from jax.core import Tracer
 
 
 _LOCAL = threading.local()  # per thread: the collectors of the programs being traced
-_MESSAGES: dict[tuple, tuple[str, ...]] = {}  # a program's key -> its flags' messages
+# (a program's statics, its dynamic arguments' shapes) -> its flags' messages: what the
+# checks say (and whether there are any: an empty mesh has no budget) depends on shapes.
+_MESSAGES: dict[tuple, tuple[str, ...]] = {}
+
+
+def _shapes(args: Any) -> tuple:
+    """The shapes of the arrays in `args` (tracers or concrete; dtypes may differ)."""
+    return tuple(tuple(np.shape(x)) for x in jax.tree_util.tree_leaves(args))
 
 
 def error_if(x: Any, pred: jax.Array, msg: str) -> Any:
@@ -65,29 +72,32 @@ def as_outputs(found: list[tuple[jax.Array, str]]) -> tuple[jax.Array, tuple[str
 
 def outputs_of(key: tuple, fn: Callable[..., Any], *args: Any) -> tuple[Any, jax.Array]:
     """(fn(*args), flags (k,) bool): `fn` traced with its `error_if` checks collected, as
-    outputs; their messages are recorded under `key` (hashable: the program's statics)
-    for `raise_for`. Call it inside the jitted function, around its whole body."""
+    outputs; their messages are recorded under `key` (hashable: the program's statics,
+    which begin `args`) and the shapes of the rest of `args`, for `raise_for`. Call it
+    inside the jitted function, around its whole body."""
     with collecting() as found:
         out = fn(*args)
-    flags, _MESSAGES[key] = as_outputs(found)
+    flags, _MESSAGES[(key, _shapes(args[len(key) :]))] = as_outputs(found)
     return out, flags
 
 
-def raise_for(key: tuple, out: Any, flags: jax.Array) -> Any:
-    """`check(out, flags, messages)` with the messages `outputs_of` recorded under `key`."""
-    return check(out, flags, _MESSAGES[key])
+def raise_for(key: tuple, out: Any, flags: jax.Array, dynamic: Any) -> Any:
+    """`check(out, flags, messages)` with the messages `outputs_of` recorded under `key`
+    and the shapes of `dynamic` (the arguments after the statics)."""
+    return check(out, flags, _MESSAGES[(key, _shapes(dynamic))])
 
 
-def messages_of(key: tuple) -> tuple[str, ...] | None:
-    """The messages `outputs_of` recorded under `key` (None if it did not run here)."""
-    return _MESSAGES.get(key)
+def messages_of(key: tuple, dynamic: Any) -> tuple[str, ...] | None:
+    """The messages `outputs_of` recorded under `key` and `dynamic`'s shapes (None if it
+    did not run here)."""
+    return _MESSAGES.get((key, _shapes(dynamic)))
 
 
-def remember(key: tuple, messages: tuple[str, ...] | None) -> None:
-    """Record `messages` under `key`, as `outputs_of` would (a program loaded from disk
-    by `jaxshade._tiered`, which was not traced in this process)."""
+def remember(key: tuple, dynamic: Any, messages: tuple[str, ...] | None) -> None:
+    """Record `messages` under `key` and `dynamic`'s shapes, as `outputs_of` would (a
+    program loaded from disk by `jaxshade._tiered`, which was not traced here)."""
     if messages is not None:
-        _MESSAGES[key] = tuple(messages)
+        _MESSAGES[(key, _shapes(dynamic))] = tuple(messages)
 
 
 # The (get, put) pair `jaxshade._tiered.TieredJit` saves beside a program it keeps on disk.
@@ -101,6 +111,11 @@ def check(out: Any, flags: jax.Array, messages: tuple[str, ...]) -> Any:
         for i, msg in enumerate(messages):
             out = eqx.error_if(out, flags[..., i].any(), msg)
         return out
+    if np.shape(flags)[-1:] != (len(messages),):  # a program and messages of two traces
+        raise RuntimeError(
+            f"jaxshade internal error: {np.shape(flags)[-1:]} check flags for "
+            f"{len(messages)} messages; please report it"
+        )
     if not messages:
         return out
     hit = np.asarray(flags, bool).reshape(-1, len(messages))

@@ -13,13 +13,15 @@ computed without tracing:
 - the dynamic arguments' tree, shapes, dtypes, weak types and devices;
 - the source of every file of the jaxshade package, and the versions of the packages
   whose code is traced (jax, jaxlib, equinox, numpy);
-- the backend (platform, its version, the devices), `XLA_FLAGS`, JAX's configuration
-  values that change a trace, and the compiler options of the tier.
+- the backend (platform, its version, the devices), the CPU's model and feature flags,
+  Python's version, `XLA_FLAGS`, JAX's configuration values that change a trace (as
+  the calling thread sees them), and the compiler options of the tier.
 
 A static argument `stable` does not know makes the draw uncached here (it is traced as
 before). A file that cannot be read or loaded is ignored and replaced. Files are
 written whole (a temporary file renamed into place). It lives in the persistent
-cache's directory (`jaxshade-exec/`), so `JAXSHADE_NO_CACHE=1` turns it off too.
+cache's directory (`jaxshade-exec/`): without one (`JAXSHADE_NO_CACHE=1` and no
+directory of your own), or with JAX's cache turned off, nothing is kept.
 
 Loading a serialized executable runs whatever it holds: like JAX's own cache, this
 directory must be one only you write to.
@@ -32,6 +34,8 @@ import hashlib
 import importlib.metadata
 import os
 import pickle
+import platform
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -47,6 +51,7 @@ _NOT_KEYED = ("cache", "log_", "explain", "traceback", "source_url", "hlo_source
               "share_binary", "debug_leaked", "captured_constants")  # fmt: skip
 _SOURCE: list[str] = []  # the package's source digest, computed once
 _VERSIONS: list[tuple[str, str | None]] = []  # (package, version), read once
+_CPU: list[str] = []  # the CPU's description, read once
 
 
 class Unstable(TypeError):
@@ -118,7 +123,23 @@ def _versions() -> tuple:
     return tuple(_VERSIONS)
 
 
-def _environment() -> str:
+def _cpu() -> str:
+    """The host CPU's model and feature flags (Linux): code compiled for one CPU's
+    instruction set must not be loaded on another's (a cache directory shared by
+    machines)."""
+    if not _CPU:
+        try:
+            with open("/proc/cpuinfo") as f:
+                lines = [ln for ln in f if ln.startswith(("model name", "flags"))][:2]
+            _CPU.append("".join(lines))
+        except OSError:
+            _CPU.append(platform.machine() + platform.processor())
+    return _CPU[0]
+
+
+def environment() -> str:
+    """What a key takes from the process: package versions, the backend and its devices,
+    the CPU, `XLA_FLAGS`, JAX's configuration (as this thread sees it)."""
     versions = _versions()
     backend = jax.devices()[0].client
     devices = tuple((d.id, d.platform, d.device_kind) for d in jax.devices())
@@ -127,8 +148,9 @@ def _environment() -> str:
         for name, value in sorted(jax.config.values.items())
         if not any(word in name for word in _NOT_KEYED)
     )
-    return repr((versions, backend.platform, backend.platform_version, devices,
-                 os.environ.get("XLA_FLAGS", ""), config))  # fmt: skip
+    return repr((versions, sys.version, backend.platform, backend.platform_version, devices,
+                 _cpu(), os.environ.get("XLA_FLAGS", ""),
+                 config))  # fmt: skip
 
 
 def _placement(x: Any) -> Any:
@@ -146,14 +168,15 @@ def key(name: str, statics: tuple, tree: Any, leaves: list, tier: str, options: 
     name and compiler options."""
     try:
         text = stable(statics)
-    except Unstable:
+        sig = tuple(
+            (tuple(np.shape(x)), str(x.dtype), bool(getattr(x, "weak_type", False)),
+             _placement(x))
+            for x in leaves
+        )  # fmt: skip
+        opts = sorted((k, repr(v)) for k, v in options.items())
+        parts = (FORMAT, name, text, str(tree), sig, tier, opts, _source_digest(), environment())
+    except Exception:  # noqa: BLE001 - Unstable statics, an unreadable source file...: trace
         return None
-    sig = tuple(
-        (tuple(np.shape(x)), str(x.dtype), bool(getattr(x, "weak_type", False)), _placement(x))
-        for x in leaves
-    )
-    opts = sorted((k, repr(v)) for k, v in options.items())
-    parts = (FORMAT, name, text, str(tree), sig, tier, opts, _source_digest(), _environment())
     return hashlib.sha256(repr(parts).encode()).hexdigest()
 
 
@@ -162,6 +185,8 @@ def directory() -> str | None:
     directory, or JAX's cache turned off: `jax_enable_compilation_cache`)."""
     cache = getattr(jax.config, "jax_compilation_cache_dir", None)
     if not cache or not getattr(jax.config, "jax_enable_compilation_cache", True):
+        return None
+    if "://" in str(cache):  # a remote cache (gs://...): local files only here
         return None
     return os.path.join(cache, "jaxshade-exec")
 

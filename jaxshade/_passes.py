@@ -163,8 +163,9 @@ def render_passes(
         dyn.append((check_params(prog, p.params), attrs, tri, cam, tex, xf, clear, nbr))
     bg = check_rgba(background, "`background`")
     key = (tuple(statics), (w_img, h_img))
-    screen, targets, flags = _passes_jit(*key, dyn, bg, _xp(time).asarray(time, np.float32))
-    screen, targets = _checks.raise_for(key, (screen, targets), flags)
+    t = _xp(time).asarray(time, np.float32)
+    screen, targets, flags = _passes_jit(*key, dyn, bg, t)
+    screen, targets = _checks.raise_for(key, (screen, targets), flags, (dyn, bg, t))
     return (screen, targets) if return_targets else screen
 
 

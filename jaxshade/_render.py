@@ -919,7 +919,7 @@ def _render_image(prog, size, states, *args):
     """`_render_impl`'s image, its checks raised from inside the program (`error_if`):
     for callers that trace it into a program of their own (`render_batch`)."""
     img, flags = _render_impl(prog, size, states, *args)
-    return raise_for((prog, size, states), img, flags)
+    return raise_for((prog, size, states), img, flags, args)
 
 
 try:  # JAX's forward-mode and linearize tracers (private names; without them, the jit)
@@ -1003,7 +1003,7 @@ def render(
     args = render_args(shader, mesh, camera, size, params, textures, background, time,
                        transform, culling, antialias)  # fmt: skip
     img, flags = _render_jit(*args)
-    return raise_for(args[:3], img, flags)
+    return raise_for(args[:3], img, flags, args[3:])
 
 
 def render_args(shader, mesh, camera, size, params, textures, background, time, transform,

@@ -83,10 +83,13 @@ def _marker(lowered) -> str | None:
 
 
 class _Entry:
-    def __init__(self, exe, lowered, marker, optimised: bool, abstract=None, disk=None):
+    def __init__(self, exe, lowered, marker, optimised: bool, abstract=None, disk=None,
+                 state=None):  # fmt: skip
         self.exe, self.lowered, self.marker, self.optimised = exe, lowered, marker, optimised
         self.abstract = abstract  # the arguments as shapes, to lower later (loaded from disk)
         self.disk = disk or {}  # tier -> file name in jaxshade._execcache (None: not kept)
+        self.state = state  # what `TieredJit.state` saves beside this program
+        self.environment = ""  # JAX's settings where it was called first (see `_optimise`)
         self.started = False
 
 
@@ -101,8 +104,10 @@ class TieredJit:
     Each executable it compiles is also kept whole on disk (`jaxshade._execcache`), and
     a later process loads it without tracing: the optimised one if it is there, else the
     quick one. `state`, if given, is a pair (get, put) of what the trace leaves beside
-    the program that its caller needs (the checks' messages): `get(statics)` is saved
-    with the executable and `put(statics, value)` restores it on loading.
+    the program that its caller needs (the checks' messages): `get(statics, dynamic)`,
+    read right after this program's trace, is saved with the executable, and
+    `put(statics, dynamic, value)` restores it on loading (`dynamic`: the list of the
+    other arguments).
     """
 
     def __init__(self, fun, static_argnums: tuple[int, ...], traced=None, state=None):
@@ -128,12 +133,13 @@ class TieredJit:
         key = (statics, tree, sig)
         entry = self.entries.get(key)
         if entry is None:
-            entry = self.entries[key] = self._first(args, statics, tree, leaves)
+            entry = self.entries[key] = self._first(args, statics, dyn, tree, leaves)
+            entry.environment = execcache.environment()
         elif not entry.optimised and not entry.started:
-            self._optimise_in_background(entry, statics)
+            self._optimise_in_background(entry)
         return entry.exe(*dyn)
 
-    def _first(self, args, statics, tree, leaves) -> _Entry:
+    def _first(self, args, statics, dyn, tree, leaves) -> _Entry:
         tiers = (("optimised", OPTIMISED_OPTIONS), ("quick", QUICK_OPTIONS))
         on = execcache.directory() is not None
         disk = {t: execcache.key(self.name, statics, tree, leaves, t, o) if on else None
@@ -144,21 +150,22 @@ class TieredJit:
             if found is not None:
                 exe, state = found
                 if self.state is not None:
-                    self.state[1](statics, state)
+                    self.state[1](statics, dyn, state)
                 COUNTS["loaded"] += 1
                 abstract = None if tier == "optimised" else self._abstract(args, tree, leaves)
-                return _Entry(exe, None, None, tier == "optimised", abstract, disk)
+                return _Entry(exe, None, None, tier == "optimised", abstract, disk, state)
         lowered = self.jit.lower(*args)
+        state = self.state[0](statics, dyn) if self.state is not None else None  # this trace's
         marker = _marker(lowered)
         if marker is not None and os.path.exists(marker):  # a cache hit: load it
             COUNTS["optimised"] += 1
             exe = lowered.compile(compiler_options=OPTIMISED_OPTIONS)
-            self._save(disk["optimised"], exe, statics)
-            return _Entry(exe, None, marker, True, None, disk)
+            self._save(disk["optimised"], exe, state)
+            return _Entry(exe, None, marker, True, None, disk, state)
         COUNTS["quick"] += 1
         exe = lowered.compile(compiler_options=QUICK_OPTIONS)
-        self._save(disk["quick"], exe, statics)
-        return _Entry(exe, lowered, marker, False, None, disk)
+        self._save(disk["quick"], exe, state)
+        return _Entry(exe, lowered, marker, False, None, disk, state)
 
     def _abstract(self, args, tree, leaves) -> tuple:
         """`args` with the dynamic arrays replaced by their shapes (for a later `lower`)."""
@@ -169,11 +176,11 @@ class TieredJit:
         dyn = iter(jax.tree_util.tree_unflatten(tree, shapes))
         return tuple(a if i in self.static else next(dyn) for i, a in enumerate(args))
 
-    def _save(self, digest: str | None, exe, statics) -> None:
-        """Write `exe` to the disk cache in a background thread (waited for at exit)."""
+    def _save(self, digest: str | None, exe, state) -> None:
+        """Write `exe` and `state` to the disk cache in a background thread (waited for at
+        exit)."""
         if digest is None or execcache.directory() is None:
             return
-        state = self._state_of(statics)
 
         def run():
             if execcache.save(digest, exe, state):
@@ -181,21 +188,24 @@ class TieredJit:
 
         _start(run, "jaxshade-save")
 
-    def _optimise_in_background(self, entry: _Entry, statics) -> None:
+    def _optimise_in_background(self, entry: _Entry) -> None:
         entry.started = True
         lowered, abstract = entry.lowered, entry.abstract
 
         def run():
             nonlocal lowered
             if lowered is None:  # loaded from disk, never traced here
-                assert abstract is not None  # kept for this (`_first`)
+                # Traced in this thread, which sees JAX's global settings only: where the
+                # caller's differ (a `with jax.enable_x64():` ...), keep the quick one.
+                if abstract is None or execcache.environment() != entry.environment:
+                    return
                 lowered = self.jit.lower(*abstract)
                 entry.marker = _marker(lowered)
             exe = lowered.compile(compiler_options=OPTIMISED_OPTIONS)
             entry.exe, entry.optimised, entry.lowered, entry.abstract = exe, True, None, None
             COUNTS["background"] += 1
             digest = entry.disk.get("optimised")
-            if digest is not None and execcache.save(digest, exe, self._state_of(statics)):
+            if digest is not None and execcache.save(digest, exe, entry.state):
                 COUNTS["saved"] += 1
             if entry.marker is not None:
                 try:
@@ -206,9 +216,6 @@ class TieredJit:
                     pass
 
         _start(run, "jaxshade-optimise")
-
-    def _state_of(self, statics):
-        return self.state[0](statics) if self.state is not None else None
 
 
 def _start(run, name: str) -> None:

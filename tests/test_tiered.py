@@ -108,6 +108,46 @@ def test_a_later_process_loads_the_whole_draw_without_tracing(tiers):
     assert not np.allclose(brighter, first)  # the parameter is still an input
 
 
+_SECOND = """
+import json, sys
+import numpy as np
+import jaxshade as js
+from jaxshade import _render, _tiered
+sys.path.insert(0, sys.argv[1])
+from shaders import Lambert
+cam = js.Camera.look_at(eye=(0.4, 0.5, 2.6))
+img = np.asarray(js.render(Lambert(), js.meshes.icosphere(1), cam, (12, 10)))
+_tiered.wait()  # the executable is written in the background (and at exit)
+print(json.dumps({"counts": _tiered.COUNTS, "traces": _render.TRACES["render"],
+                  "image": img.tolist()}))
+"""
+
+
+def test_a_second_python_process_renders_without_tracing(tmp_path):
+    # The same render in two fresh processes sharing a new cache: the first traces,
+    # compiles and keeps the executable; the second loads it and traces nothing (the key
+    # is the same in another process: no addresses, no hash seeds in it).
+    import json
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "JAXSHADE_NO_CACHE"}
+    env.update(JAXSHADE_TIERED="1", JAX_COMPILATION_CACHE_DIR=str(tmp_path), JAX_PLATFORMS="cpu")
+    runs = []
+    for _ in range(2):
+        out = subprocess.run([sys.executable, "-c", _SECOND, os.path.dirname(__file__)],
+                             env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
+        assert out.returncode == 0, out.stderr[-3000:]
+        runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    first, second = runs
+    assert first["traces"] == 1 and first["counts"]["quick"] == 1
+    assert first["counts"]["saved"] == 1  # the quick executable, kept
+    assert second["traces"] == 0 and second["counts"]["loaded"] == 1
+    assert second["counts"]["quick"] == second["counts"]["optimised"] == 0
+    np.testing.assert_array_equal(second["image"], first["image"])
+    assert np.asarray(first["image"])[..., 0].std() > 0.05  # a lit sphere, not a blank
+
+
 def test_a_loaded_draw_still_raises_its_checks(tiers, monkeypatch):
     # The checks' messages are recorded while the program is traced (jaxshade._checks);
     # a program loaded from disk is not, so they are saved beside it.
@@ -126,6 +166,25 @@ def test_a_loaded_draw_still_raises_its_checks(tiers, monkeypatch):
     with pytest.raises(RuntimeError, match=r"more than max_fragments=16 fragments"):
         js.render_passes([p], (21, 15))
     assert _tiered.COUNTS["loaded"] == counts["loaded"] + 1
+
+
+def test_check_messages_belong_to_the_shapes_they_were_traced_for():
+    # What a check says depends on the arguments' shapes (a budget's pair count), so the
+    # messages are recorded per statics and shapes: a later trace of other shapes must not
+    # replace those of the program being called, nor a program loaded from disk.
+    def body(n, x):
+        return _checks.error_if(x * 2.0, x.sum() > 100.0, f"{x.shape[0]} values over 100")
+
+    fn = jax.jit(lambda n, x: _checks.outputs_of((n,), body, n, x), static_argnums=0)
+    small, large = np.full(2, 60.0, np.float32), np.full(3, 60.0, np.float32)
+    out_s, flags_s = fn("k", small)
+    out_l, flags_l = fn("k", large)
+    with pytest.raises(RuntimeError, match="^2 values over 100"):
+        _checks.raise_for(("k",), out_s, flags_s, (small,))
+    with pytest.raises(RuntimeError, match="^3 values over 100"):
+        _checks.raise_for(("k",), out_l, flags_l, (large,))
+    with pytest.raises(RuntimeError, match="internal error"):  # never silently unchecked
+        _checks.check(out_s, flags_s, ())
 
 
 def test_a_damaged_file_is_compiled_again_and_a_cache_turned_off_is_not_read(tiers):
@@ -177,6 +236,9 @@ def test_the_disk_key_changes_with_what_the_program_depends_on(monkeypatch):
     assert key((a[0], (12, 12), a[2])) != base  # another size
     assert key(a[:3], leaves=[np.zeros((1,) + np.shape(x), np.float32) for x in leaves]) != base
     assert key(a[:3], options={"o": 2}) != base  # the other tier's compiler options
+    weak, strong = jax.numpy.asarray(1.0), jax.numpy.asarray(np.float32(1.0))
+    assert key(a[:3], leaves=[weak]) != key(a[:3], leaves=[strong])  # weak types
+    assert key(a[:3], leaves=[np.zeros(2, np.float32)]) != key(a[:3], leaves=[np.zeros(2)])
     assert key(a[:3] + (object(),)) is None  # no stable text: not kept on disk
     monkeypatch.setattr(_execcache, "_SOURCE", ["another version of jaxshade"])
     assert key(a[:3]) != base
