@@ -18,7 +18,9 @@ computed without tracing:
   the calling thread sees them), and the compiler options of the tier.
 
 A static argument `stable` does not know makes the draw uncached here (it is traced as
-before). A file that cannot be read or loaded is ignored and replaced. Files are
+before). A file that cannot be read or loaded is ignored and replaced. Files neither
+written nor loaded for 30 days (an older jaxshade's: every edit of its source is a new
+key) are removed by the first write of a process. Files are
 written whole (a temporary file renamed into place). It lives in the persistent
 cache's directory (`jaxshade-exec/`): without one (`JAXSHADE_NO_CACHE=1` and no
 directory of your own), or with JAX's cache turned off, nothing is kept.
@@ -37,6 +39,7 @@ import pickle
 import platform
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +48,8 @@ import numpy as np
 
 
 FORMAT = 1  # the payload's layout: a new value makes every older file a miss
+MAX_AGE_DAYS = 30.0  # files neither written nor loaded for this long are removed (`prune`)
+_PRUNED: list[int] = []  # `prune` has run in this process
 _PACKAGES = ("jax", "jaxlib", "equinox", "numpy")
 # JAX settings that only say where or whether to cache, log or report: not part of a key.
 _NOT_KEYED = ("cache", "log_", "explain", "traceback", "source_url", "hlo_source", "pgle",
@@ -215,6 +220,10 @@ def load(digest: str) -> tuple[Any, Any] | None:
     except Exception:  # noqa: BLE001 - not loadable here: compile instead
         _remove(path)
         return None
+    try:
+        os.utime(path)  # in use: kept by `prune`
+    except OSError:
+        pass
     return exe, payload["state"]
 
 
@@ -236,6 +245,8 @@ def save(digest: str, compiled: Any, state: Any) -> bool:
         return False
     try:
         os.makedirs(folder, exist_ok=True)
+        if not _PRUNED:  # once a process, before its first write
+            _PRUNED.append(prune(folder))
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-")
         try:
             with os.fdopen(fd, "wb") as f:
@@ -247,6 +258,27 @@ def save(digest: str, compiled: Any, state: Any) -> bool:
     except OSError:
         return False
     return True
+
+
+def prune(folder: str, max_age_days: float = MAX_AGE_DAYS) -> int:
+    """Remove the files of `folder` not written or loaded for `max_age_days` (an older
+    jaxshade's, an edited source's: their keys never come back), and temporary files a
+    killed process left. Returns how many were removed."""
+    cutoff, removed = time.time() - max_age_days * 86400.0, 0
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return 0
+    for e in entries:
+        try:
+            old = e.stat().st_mtime < cutoff
+            stale_tmp = e.name.startswith(".tmp-") and e.stat().st_mtime < time.time() - 3600
+        except OSError:
+            continue
+        if e.is_file() and (old or stale_tmp):
+            _remove(e.path)
+            removed += 1
+    return removed
 
 
 def _remove(path: str) -> None:

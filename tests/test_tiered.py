@@ -5,6 +5,7 @@ marker that lets it load the optimised one from JAX's cache otherwise, and the p
 under a trace."""
 
 import os
+import time
 
 import jax
 import numpy as np
@@ -86,7 +87,9 @@ def test_a_later_process_loads_the_whole_draw_without_tracing(tiers):
     shader, mesh = Lambert(), js.meshes.icosphere(1)
     first = np.asarray(js.render(shader, mesh, CAM, SIZE))
     _tiered.wait()  # the quick executable is written in the background
-    assert len(os.listdir(tiers / "jaxshade-exec")) == 1
+    [name] = os.listdir(tiers / "jaxshade-exec")
+    month = time.time() - 31 * 86400
+    os.utime(tiers / "jaxshade-exec" / name, (month, month))
     # A new process starts with an empty table of executables: a fresh TieredJit.
     _render._render_jit = _fresh_render_jit()
     counts, traces = dict(_tiered.COUNTS), _render.TRACES["render"]
@@ -96,6 +99,7 @@ def test_a_later_process_loads_the_whole_draw_without_tracing(tiers):
     assert _tiered.COUNTS["quick"] == counts["quick"]
     assert _tiered.COUNTS["optimised"] == counts["optimised"]
     np.testing.assert_array_equal(again, first)  # the same (quick) executable
+    assert os.path.getmtime(tiers / "jaxshade-exec" / name) > month + 86400  # used: kept
     lit = np.asarray(js.render(shader, mesh, CAM, SIZE, params={"ambient": 0.4}))
     _tiered.wait()  # its second call optimises it: lowered from the arguments' shapes
     assert _tiered.COUNTS["background"] == counts["background"] + 1
@@ -216,6 +220,20 @@ def test_a_damaged_file_is_compiled_again_and_a_cache_turned_off_is_not_read(tie
         jax.config.update("jax_enable_compilation_cache", was_on)
     jax.config.update("jax_compilation_cache_dir", None)
     assert _execcache.directory() is None  # no persistent cache: no directory either
+
+
+def test_files_unused_for_a_month_are_pruned(tmp_path):
+    # Every edit of jaxshade's source makes new keys: the old files would stay forever.
+    # Loading a file marks it used (its time), so only files nothing loads grow old.
+    old, used, fresh, tmp = (tmp_path / n for n in ("old", "used", "fresh", ".tmp-x"))
+    for f in (old, used, fresh, tmp):
+        f.write_bytes(b"x")
+    month = time.time() - 31 * 86400
+    for f in (old, used, tmp):
+        os.utime(f, (month, month))
+    os.utime(used)  # what `load` does to a file it loads
+    assert _execcache.prune(str(tmp_path)) == 2
+    assert sorted(os.listdir(tmp_path)) == ["fresh", "used"]
 
 
 def test_the_disk_key_changes_with_what_the_program_depends_on(monkeypatch):
