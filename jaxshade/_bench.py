@@ -1048,6 +1048,12 @@ def parse_sizes(sizes: str | Iterable[int] | None, quick: bool) -> tuple[int, ..
     return tuple(out)
 
 
+def _second_process_caches() -> str:
+    """The folder of this run's second-process jobs' caches (one per effect), removed
+    when the run ends."""
+    return os.path.join(tempfile.gettempdir(), f"jaxshade-bench-cache-{os.getpid()}")
+
+
 def plan(quick: bool, sizes: tuple[int, ...], with_cel: bool) -> list[Job]:
     """The jobs of a run, in order.
 
@@ -1094,7 +1100,7 @@ def plan(quick: bool, sizes: tuple[int, ...], with_cel: bool) -> list[Job]:
                 spec = {"effect": name, "size": bsize, "sample": k}
                 jobs.append(Job("first-call", spec, f"first {name} ({k + 1}/{FIRST_CALL_SAMPLES})"))
         for name in fx.names():  # then each effect in two processes sharing a new cache
-            cache = os.path.join(tempfile.gettempdir(), f"jaxshade-bench-cache-{os.getpid()}", name)
+            cache = os.path.join(_second_process_caches(), name)
             for process in (1, 2):
                 spec = {"effect": name, "size": bsize, "cache": cache, "process": process}
                 jobs.append(Job("first-call", spec, f"{name}, process {process} with a cache"))
@@ -1754,8 +1760,7 @@ def main(
         else:
             results["adversarial_times"].append({**job.spec, **res})
     bar.close()
-    shutil.rmtree(os.path.join(tempfile.gettempdir(), f"jaxshade-bench-cache-{os.getpid()}"),
-                  ignore_errors=True)  # the second-process jobs' caches  # fmt: skip
+    shutil.rmtree(_second_process_caches(), ignore_errors=True)
     results["first_calls"] = merge_first_calls(results["first_calls"])
     results["second_process"] = second_processes(results["second_process"])
     results["linearity"] = linearity(results)

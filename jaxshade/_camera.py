@@ -102,9 +102,8 @@ class Camera:
 
     @classmethod
     def _build(cls, eye, target, up, fov_y, aspect, near, far, width, ortho: bool) -> Camera:
-        f32 = _f32
-        cam = cls(_vec3("eye", eye), _vec3("target", target), _vec3("up", up), f32(fov_y),
-                  f32(aspect), f32(near), f32(far), f32(width), ortho)  # fmt: skip
+        cam = cls(_vec3("eye", eye), _vec3("target", target), _vec3("up", up), _f32(fov_y),
+                  _f32(aspect), _f32(near), _f32(far), _f32(width), ortho)  # fmt: skip
         cam._validate()
         return cam
 

@@ -165,24 +165,31 @@ def _placement(x: Any) -> Any:
     return tuple(sorted(d.id for d in sharding.device_set))
 
 
-def key(name: str, statics: tuple, tree: Any, leaves: list, tier: str, options: dict) -> str | None:
-    """The file name (a hex digest) of a draw's executable, or None (`Unstable` statics).
+def keys(
+    name: str, statics: tuple, tree: Any, leaves: list, tiers: dict[str, dict]
+) -> tuple[str, dict[str, str | None]]:
+    """(the `environment()` used, {tier: the file name (a hex digest) of the draw's
+    executable in that tier}); the names are None where no key can be made (`Unstable`
+    statics, an unreadable source file...: the draw is traced as before).
 
     `name`: the drawing function's qualified name; `statics`: its static arguments;
-    `tree`, `leaves`: the dynamic arguments flattened; `tier`, `options`: the tier's
-    name and compiler options."""
+    `tree`, `leaves`: the dynamic arguments flattened; `tiers`: {tier name: its compiler
+    options}. The parts the tiers share are computed once."""
     try:
-        text = stable(statics)
+        env = environment()
         sig = tuple(
             (tuple(np.shape(x)), str(x.dtype), bool(getattr(x, "weak_type", False)),
              _placement(x))
             for x in leaves
         )  # fmt: skip
-        opts = sorted((k, repr(v)) for k, v in options.items())
-        parts = (FORMAT, name, text, str(tree), sig, tier, opts, _source_digest(), environment())
+        common = (FORMAT, name, stable(statics), str(tree), sig, _source_digest(), env)
     except Exception:  # noqa: BLE001 - Unstable statics, an unreadable source file...: trace
-        return None
-    return hashlib.sha256(repr(parts).encode()).hexdigest()
+        return "", dict.fromkeys(tiers)
+    out: dict[str, str | None] = {}
+    for tier, options in tiers.items():
+        opts = sorted((k, repr(v)) for k, v in options.items())
+        out[tier] = hashlib.sha256(repr((common, tier, opts)).encode()).hexdigest()
+    return env, out
 
 
 def directory() -> str | None:

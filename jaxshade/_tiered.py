@@ -134,17 +134,21 @@ class TieredJit:
         entry = self.entries.get(key)
         if entry is None:
             entry = self.entries[key] = self._first(args, statics, dyn, tree, leaves)
-            entry.environment = execcache.environment()
         elif not entry.optimised and not entry.started:
             self._optimise_in_background(entry)
         return entry.exe(*dyn)
 
     def _first(self, args, statics, dyn, tree, leaves) -> _Entry:
-        tiers = (("optimised", OPTIMISED_OPTIONS), ("quick", QUICK_OPTIONS))
-        on = execcache.directory() is not None
-        disk = {t: execcache.key(self.name, statics, tree, leaves, t, o) if on else None
-                for t, o in tiers}  # fmt: skip
-        for tier, _ in tiers:  # kept whole by an earlier process: no trace at all
+        tiers = {"optimised": OPTIMISED_OPTIONS, "quick": QUICK_OPTIONS}
+        env, disk = "", dict.fromkeys(tiers)
+        if execcache.directory() is not None:
+            env, disk = execcache.keys(self.name, statics, tree, leaves, tiers)
+        entry = self._first_entry(args, statics, dyn, tree, leaves, disk)
+        entry.environment = env
+        return entry
+
+    def _first_entry(self, args, statics, dyn, tree, leaves, disk) -> _Entry:
+        for tier in disk:  # kept whole by an earlier process: no trace at all
             digest = disk[tier]
             found = execcache.load(digest) if digest is not None else None
             if found is not None:
@@ -179,7 +183,7 @@ class TieredJit:
     def _save(self, digest: str | None, exe, state) -> None:
         """Write `exe` and `state` to the disk cache in a background thread (waited for at
         exit)."""
-        if digest is None or execcache.directory() is None:
+        if digest is None:
             return
 
         def run():

@@ -246,7 +246,9 @@ def test_the_disk_key_changes_with_what_the_program_depends_on(monkeypatch):
     leaves, tree = jax.tree_util.tree_flatten(list(a[3:]))
 
     def key(statics, leaves=leaves, options=None):
-        return _execcache.key("f", statics, tree, leaves, "quick", options or {"o": 1})
+        return _execcache.keys("f", statics, tree, leaves, {"quick": options or {"o": 1}})[1][
+            "quick"
+        ]
 
     base = key(a[:3])
     assert base == key(a[:3]) and base is not None  # a new shader instance: the same key
