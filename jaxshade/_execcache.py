@@ -288,6 +288,13 @@ def prune(folder: str, max_age_days: float = MAX_AGE_DAYS) -> int:
     return removed
 
 
+def discard(digest: str) -> None:
+    """Remove the file `digest` (an executable that loaded but did not run)."""
+    folder = directory()
+    if folder is not None:
+        _remove(os.path.join(folder, digest))
+
+
 def _remove(path: str) -> None:
     try:
         os.remove(path)

@@ -46,8 +46,42 @@ QUICK_OPTIONS: dict[str, Any] = {"xla_cpu_use_fusion_emitters": False, **COMPILE
 OPTIMISED_OPTIONS: dict[str, Any] = dict(COMPILER_OPTIONS)  # otherwise XLA's defaults
 _PENDING: list[threading.Thread] = []
 _LOCK = threading.Lock()
-# Compiles made, executables loaded from and saved to disk (jaxshade._execcache): for tests.
-COUNTS = {"quick": 0, "optimised": 0, "background": 0, "loaded": 0, "saved": 0}
+# Compiles made, executables loaded from and saved to disk (jaxshade._execcache), and
+# compiles that JAX's persistent cache answered (so not saved): for tests.
+COUNTS = {
+    "quick": 0,
+    "optimised": 0,
+    "background": 0,
+    "loaded": 0,
+    "saved": 0,
+    "from_jax": 0,
+    "discarded": 0,
+}
+_HITS = threading.local()  # JAX's persistent-cache hits seen by this thread
+
+
+def _on_event(event: str, **_: Any) -> None:
+    if event == "/jax/compilation_cache/cache_hits":
+        _HITS.count = getattr(_HITS, "count", 0) + 1
+
+
+jax.monitoring.register_event_listener(_on_event)
+
+
+def _compile(lowered, options: dict[str, Any]) -> tuple[Any, bool]:
+    """(executable, fresh): `fresh` is False when JAX's persistent cache supplied it.
+
+    Why: an executable that JAX loaded from its own cache does not serialize whole (on
+    the CPU, jaxlib 0.10.2: loaded again in a later process, it fails on its first call
+    with "Function ... not found"), so only fresh compiles are kept in
+    `jaxshade._execcache`. The hit is seen through JAX's monitoring event, recorded in
+    the compiling thread."""
+    before = getattr(_HITS, "count", 0)
+    exe = lowered.compile(compiler_options=options)
+    fresh = getattr(_HITS, "count", 0) == before
+    if not fresh:
+        COUNTS["from_jax"] += 1
+    return exe, fresh
 
 
 def enabled() -> bool:
@@ -91,6 +125,7 @@ class _Entry:
         self.state = state  # what `TieredJit.state` saves beside this program
         self.environment = ""  # JAX's settings where it was called first (see `_optimise`)
         self.started = False
+        self.untried = False  # loaded from disk and not yet run (see `TieredJit._run`)
 
 
 class TieredJit:
@@ -136,7 +171,28 @@ class TieredJit:
             entry = self.entries[key] = self._first(args, statics, dyn, tree, leaves)
         elif not entry.optimised and not entry.started:
             self._optimise_in_background(entry)
+        if entry.untried:
+            return self._run_loaded(key, entry, args, statics, dyn, tree, leaves)
         return entry.exe(*dyn)
+
+    def _run_loaded(self, key, entry: _Entry, args, statics, dyn, tree, leaves):
+        """The first call of an executable loaded from disk. One that does not run (an
+        XLA runtime error: a file that deserializes but is not whole) is removed, and the
+        draw compiled here instead."""
+        try:
+            out = entry.exe(*dyn)
+        except jax.errors.JaxRuntimeError:
+            for digest in entry.disk.values():
+                if digest is not None:
+                    execcache.discard(digest)
+            COUNTS["discarded"] += 1
+            fresh = self._first_entry(args, statics, dyn, tree, leaves,
+                                      dict.fromkeys(entry.disk))  # fmt: skip
+            fresh.environment = entry.environment
+            self.entries[key] = fresh
+            return fresh.exe(*dyn)
+        entry.untried = False
+        return out
 
     def _first(self, args, statics, dyn, tree, leaves) -> _Entry:
         tiers = {"optimised": OPTIMISED_OPTIONS, "quick": QUICK_OPTIONS}
@@ -157,18 +213,22 @@ class TieredJit:
                     self.state[1](statics, dyn, state)
                 COUNTS["loaded"] += 1
                 abstract = None if tier == "optimised" else self._abstract(args, tree, leaves)
-                return _Entry(exe, None, None, tier == "optimised", abstract, disk, state)
+                entry = _Entry(exe, None, None, tier == "optimised", abstract, disk, state)
+                entry.untried = True
+                return entry
         lowered = self.jit.lower(*args)
         state = self.state[0](statics, dyn) if self.state is not None else None  # this trace's
         marker = _marker(lowered)
         if marker is not None and os.path.exists(marker):  # a cache hit: load it
             COUNTS["optimised"] += 1
-            exe = lowered.compile(compiler_options=OPTIMISED_OPTIONS)
-            self._save(disk["optimised"], exe, state)
+            exe, fresh = _compile(lowered, OPTIMISED_OPTIONS)
+            if fresh:
+                self._save(disk["optimised"], exe, state)
             return _Entry(exe, None, marker, True, None, disk, state)
         COUNTS["quick"] += 1
-        exe = lowered.compile(compiler_options=QUICK_OPTIONS)
-        self._save(disk["quick"], exe, state)
+        exe, fresh = _compile(lowered, QUICK_OPTIONS)
+        if fresh:
+            self._save(disk["quick"], exe, state)
         return _Entry(exe, lowered, marker, False, None, disk, state)
 
     def _abstract(self, args, tree, leaves) -> tuple:
@@ -205,11 +265,12 @@ class TieredJit:
                     return
                 lowered = self.jit.lower(*abstract)
                 entry.marker = _marker(lowered)
-            exe = lowered.compile(compiler_options=OPTIMISED_OPTIONS)
+            exe, fresh = _compile(lowered, OPTIMISED_OPTIONS)
             entry.exe, entry.optimised, entry.lowered, entry.abstract = exe, True, None, None
+            entry.untried = False
             COUNTS["background"] += 1
             digest = entry.disk.get("optimised")
-            if digest is not None and execcache.save(digest, exe, entry.state):
+            if fresh and digest is not None and execcache.save(digest, exe, entry.state):
                 COUNTS["saved"] += 1
             if entry.marker is not None:
                 try:

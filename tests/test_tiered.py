@@ -113,10 +113,13 @@ def test_a_later_process_loads_the_whole_draw_without_tracing(tiers):
 
 
 _SECOND = """
-import json, sys
+import json, os, sys
 import numpy as np
 import jaxshade as js
 from jaxshade import _render, _tiered
+if os.environ.get("SAVE_JAX_HITS"):  # the old behaviour: JAX's cache hits kept too
+    _compile = _tiered._compile
+    _tiered._compile = lambda lowered, options: (_compile(lowered, options)[0], True)
 sys.path.insert(0, sys.argv[1])
 from shaders import Lambert
 cam = js.Camera.look_at(eye=(0.4, 0.5, 2.6))
@@ -146,10 +149,50 @@ def test_a_second_python_process_renders_without_tracing(tmp_path):
     first, second = runs
     assert first["traces"] == 1 and first["counts"]["quick"] == 1
     assert first["counts"]["saved"] == 1  # the quick executable, kept
-    assert second["traces"] == 0 and second["counts"]["loaded"] == 1
+    assert second["traces"] == 0 and second["counts"]["loaded"] == 1, (first["counts"], second)
     assert second["counts"]["quick"] == second["counts"]["optimised"] == 0
     np.testing.assert_array_equal(second["image"], first["image"])
     assert np.asarray(first["image"])[..., 0].std() > 0.05  # a lit sphere, not a blank
+
+
+def test_an_executable_from_jax_s_own_cache_is_not_kept(tmp_path):
+    # An executable that JAX's persistent cache supplied does not serialize whole: loaded
+    # in a later process, it fails on its first call ("Function ... not found"). Four
+    # processes share one cache, JAX's cache keeping every compile: the first compiles
+    # and keeps the draw; with jaxshade's files removed, the second gets it from JAX's
+    # cache and keeps nothing; the third keeps it anyway (the old behaviour), and the
+    # fourth loads that broken file, removes it and compiles the draw again.
+    import json
+    import shutil
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "JAXSHADE_NO_CACHE"}
+    env.update(JAXSHADE_TIERED="1", JAX_COMPILATION_CACHE_DIR=str(tmp_path), JAX_PLATFORMS="cpu",
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")  # fmt: skip
+    exe_dir = tmp_path / "jaxshade-exec"
+
+    def run(**extra):
+        out = subprocess.run([sys.executable, "-c", _SECOND, os.path.dirname(__file__)],
+                             env={**env, **extra}, capture_output=True, text=True,
+                             timeout=300)  # fmt: skip
+        assert out.returncode == 0, out.stderr[-3000:]
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    first = run()
+    assert first["counts"]["saved"] == 1 and first["counts"]["from_jax"] == 0
+    shutil.rmtree(exe_dir)
+    second = run()
+    assert second["counts"]["from_jax"] == 1 and second["counts"]["saved"] == 0
+    assert not exe_dir.exists() or not os.listdir(exe_dir)
+    third = run(SAVE_JAX_HITS="1")
+    assert third["counts"]["from_jax"] == 1 and third["counts"]["saved"] == 1
+    fourth = run()
+    assert fourth["counts"]["loaded"] == 1 and fourth["counts"]["discarded"] == 1
+    assert fourth["counts"]["quick"] == 1  # compiled again, after the broken file
+    for other in (second, third, fourth):
+        np.testing.assert_array_equal(other["image"], first["image"])
+    assert not os.listdir(exe_dir)  # the broken file is gone (the new one came from JAX's)
 
 
 def test_a_loaded_draw_still_raises_its_checks(tiers, monkeypatch):
