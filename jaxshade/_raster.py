@@ -632,6 +632,19 @@ def pixel_ndc_at(flat: jax.Array, size: tuple[int, int]) -> jax.Array:
     return jnp.stack([_ndc_x(flat % w_img, w_img), _ndc_y(flat // w_img, h_img)], axis=-1)
 
 
+def pixel_ndc_rows(row0: jax.Array, rows: int, size: tuple[int, int]) -> jax.Array:
+    """(rows * W, 2) float32 NDC (x, y) of the pixel centres of image rows row0 ..
+    row0 + rows - 1 (row0 () int32), row-major, bit for bit those of `pixel_ndc_at`.
+
+    Why: a run of whole rows needs no integer division per pixel (the column is a
+    constant, the row a constant plus row0); at 1024² the division and modulo of
+    `pixel_ndc_at` were a tenth of Lambert's fragment stage."""
+    w_img, h_img = size
+    col = jnp.tile(jnp.arange(w_img, dtype=jnp.int32), rows)
+    row = row0 + jnp.repeat(jnp.arange(rows, dtype=jnp.int32), w_img)
+    return jnp.stack([_ndc_x(col, w_img), _ndc_y(row, h_img)], axis=-1)
+
+
 def _ndc_x(col, w_img):
     return (col.astype(jnp.float32) + 0.5) / w_img * 2.0 - 1.0
 

@@ -43,6 +43,7 @@ from ._raster import (
     depth_at,
     next_after,
     pixel_ndc_at,
+    pixel_ndc_rows,
     raster_keys,
 )
 from ._shader import program_of as _program  # a shader's own errors pass unchanged
@@ -524,8 +525,9 @@ def _fragments(prog: Program, size):
             res, tree = jax.tree.flatten(lin)
             per_fragment = [i for i, r in enumerate(res) if n and n in r.shape]
             # NaN is the one value unequal to itself: a pixel centre is never NaN, and
-            # both branches give `res` anyway.
-            kept = _materialise([res[i] for i in per_fragment], pt[0, 0] == pt[0, 0])
+            # both branches give `res` anyway. The centre's y, as the x of a chunk of
+            # whole rows is a constant (`pixel_ndc_rows`), and XLA would fold the cond.
+            kept = _materialise([res[i] for i in per_fragment], pt[1, 0] == pt[1, 0])
             for i, r in zip(per_fragment, kept, strict=True):
                 res[i] = r
             return out, jax.tree.unflatten(tree, res)(*ts)
@@ -599,17 +601,19 @@ class _Draw:
             dst = jnp.broadcast_to(over, rgba.shape)
             return jnp.where(ck[:, None], self.write(rgba, dst), dst), jnp.where(ck, alive, 0.0)
 
-        if n > c:  # in chunks of pixels: see SHADE_CHUNK
-            m = -(-n // c)
+        if n > c:  # in chunks of whole rows, about SHADE_CHUNK pixels: see SHADE_CHUNK
+            rows = max(1, c // w_img)
+            c = rows * w_img
+            m = -(-h_img // rows)
             tp = jnp.concatenate([t, jnp.zeros((m * c - n,), t.dtype)]).reshape(m, c)
             cp = jnp.concatenate([covered, jnp.zeros((m * c - n,), bool)]).reshape(m, c)
 
             def chunk(a):
                 k, tk, ck = a
                 empty = lambda: finish(jnp.zeros((c, 4)), jnp.zeros((c,)), ck)
-                # Pixel centres from the chunk's indices, not sliced from an (H*W, 2)
-                # table (80k triangles at 1024²: 6 ms to build and stack that table).
-                p = pixel_ndc_at(k * c + jnp.arange(c, dtype=jnp.int32), self.size)
+                # Pixel centres of the chunk's rows, not sliced from an (H*W, 2) table
+                # (80k triangles at 1024²: 6 ms to build and stack that table).
+                p = pixel_ndc_rows(k * rows, rows, self.size)
                 # Skipped unless some batch member covers the chunk (jaxshade._members).
                 shade = lambda: finish(*self.shade_at(tk, p, ck), ck)
                 return jax.lax.cond(any_member(ck), shade, empty)
@@ -690,9 +694,10 @@ def draw_into(d: _Draw, color: jax.Array, depth: jax.Array | None, background=No
 
 
 SHADE_CHUNK = 16384
-"""Pixels shaded per step of the fragment stage's `lax.map` (a whole image at once above
-it). Under `jax.vmap` over cameras or parameters every intermediate of the fragment
-stage grows by the batch: one (B, H*W) pass over a 512² image streamed about 100 MB per
+"""Pixels shaded per step of the fragment stage's `lax.map`, rounded down to whole image
+rows (at least one); an image of at most this many pixels is shaded at once. Under
+`jax.vmap` over cameras or parameters every intermediate of the fragment stage grows by
+the batch: one (B, H*W) pass over a 512² image streamed about 100 MB per
 gathered table through the cache and made a batch of 8 views 1.35x slower than 8 calls;
 chunks keep each step's working set near one unbatched frame's."""
 _CHUNK = 4096  # (triangle, tile) pairs composited per step by `_composite_tiles`

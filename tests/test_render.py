@@ -401,3 +401,31 @@ def test_the_fragment_stage_tangent_reads_materialised_residuals():
         assert calls and calls[0] > 0
     finally:
         _render._materialise = real
+
+
+def test_shading_in_chunks_of_whole_rows_matches_one_batch(monkeypatch):
+    # The fragment stage runs in chunks of whole rows above SHADE_CHUNK pixels, each
+    # chunk's pixel centres made from its first row (`pixel_ndc_rows`). Small chunks
+    # here (2 rows of 9; the last chunk half padding) against one batch: the same image
+    # and the same gradient (to round-off: the two programs are compiled differently).
+    from jaxshade._raster import pixel_ndc_at, pixel_ndc_rows
+
+    size = (9, 5)
+    np.testing.assert_array_equal(
+        pixel_ndc_rows(jnp.int32(3), 2, size), pixel_ndc_at(jnp.arange(27, 45), size)
+    )
+    light = jnp.array([0.6, -1.0, -0.8])
+
+    def draw(light):  # a fresh jit: traced with the module's SHADE_CHUNK of the moment
+        args = _render.render_args(LAMBERT, SPHERE, CAM, size, {"light direction": light},
+                                   None, (0.0, 0.0, 0.0, 1.0), 0.0, None, None, True)  # fmt: skip
+        fresh = lambda *a: _render._draw_image(*a)  # a new function: no cached trace
+        return jax.jit(fresh, static_argnums=(0, 1, 2))(*args)[0]
+
+    loss = lambda light: jnp.sum(draw(light)[..., :3] ** 2)
+    whole, g_whole = draw(light), jax.grad(loss)(light)
+    monkeypatch.setattr(_render, "SHADE_CHUNK", 20)
+    chunked, g_chunked = draw(light), jax.grad(loss)(light)
+    assert float(jnp.abs(whole[..., 0]).max()) > 0.1  # the sphere is lit
+    np.testing.assert_allclose(chunked, whole, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(g_chunked, g_whole, rtol=1e-5, atol=1e-7)
