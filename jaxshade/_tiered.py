@@ -35,6 +35,8 @@ import threading
 from typing import Any
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 from jax.core import Tracer
 
 from . import _execcache as execcache
@@ -116,6 +118,34 @@ def _marker(lowered) -> str | None:
     return os.path.join(cache, "jaxshade-optimised", hashlib.sha256(text.encode()).hexdigest())
 
 
+FOLD_LIMIT = 16384  # elements: smaller arrays (a camera, a small mesh) may still be folded
+
+
+def hide_constants(args: tuple, static: frozenset) -> tuple:
+    """`args` with each concrete array of `FOLD_LIMIT` or more elements among the dynamic
+    ones passed through `jax.lax.optimization_barrier`, for a call under a trace.
+
+    Why: a mesh, camera or texture that a traced function closes over (a loss under
+    `jax.jit(jax.grad(...))`) is a constant of the program, and XLA folds what follows
+    from constants at compile time, slowly: Lambert's `value_and_grad` with the mesh
+    closed over compiled in 14 s at 81,920 triangles (5 s at 1,280), the vertex stage
+    and the rasterizer's set-up evaluated by XLA's constant folder, against 1.8 s for the
+    render. XLA does not fold through the barrier, which costs nothing at run time."""
+    out = list(args)
+    for i, a in enumerate(args):
+        if i not in static:
+            out[i] = jax.tree.map(_hide, a)
+    return tuple(out)
+
+
+def _hide(x):
+    if isinstance(x, Tracer) or not isinstance(x, (np.ndarray, jax.Array)):
+        return x
+    if x.size < FOLD_LIMIT:
+        return x
+    return jax.lax.optimization_barrier(jnp.asarray(x))
+
+
 class _Entry:
     def __init__(self, exe, lowered, marker, optimised: bool, abstract=None, disk=None,
                  state=None):  # fmt: skip
@@ -157,6 +187,7 @@ class TieredJit:
         dyn = [a for i, a in enumerate(args) if i not in self.static]
         leaves, tree = jax.tree_util.tree_flatten(dyn)
         if any(isinstance(x, Tracer) for x in leaves):
+            args = hide_constants(args, self.static)
             return self.jit(*args) if self.traced is None else self.traced(*args)
         if not enabled():
             return self.jit(*args)

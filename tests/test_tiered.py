@@ -397,3 +397,29 @@ def test_every_jaxshade_switch_reads_its_value_the_same_way(monkeypatch, value, 
     monkeypatch.setattr(_cache, "enable_compilation_cache", lambda *a: calls.append(a))
     assert _cli.main(["effects"]) == 0
     assert len(calls) == (1 if cache_on else 0)
+
+
+def test_a_large_mesh_closed_over_by_a_jit_is_not_folded_by_xla():
+    # A mesh that a jitted function closes over is a constant of its program; XLA would
+    # evaluate the vertex stage and the rasterizer's set-up from it at compile time
+    # (Lambert's value_and_grad at 81,920 triangles compiled in 18 s instead of 7).
+    # `hide_constants` passes such arrays through an optimization barrier: the compiled
+    # program holds the mesh's arrays as they are, and nothing computed from them.
+    import re
+
+    import jax.numpy as jnp
+
+    mesh = js.meshes.icosphere(5)  # 10,242 vertices: over FOLD_LIMIT elements
+    assert mesh.positions.size >= _tiered.FOLD_LIMIT
+    cam = js.Camera.look_at(eye=(0.0, 0.0, 3.0))
+    f = jax.jit(lambda light: js.render(Lambert(), mesh, cam, (16, 16),
+                                        params={"light direction": light}))  # fmt: skip
+    text = f.lower(jnp.array([1.0, -1.0, -1.0])).compile().as_text()
+    shapes = set()
+    for dtype, dims in re.findall(r"= (\w+)\[([\d,]+)\]\{[^}]*\} constant\(", text):
+        n = [int(d) for d in dims.split(",")]
+        if np.prod(n) >= _tiered.FOLD_LIMIT:
+            shapes.add((dtype, n[-1]))
+    # The (padded) positions and normals, 3 floats a vertex, and the triangles, 3
+    # indices: no clip positions (4 a vertex) nor set-up tables.
+    assert shapes == {("f32", 3), ("s32", 3)}, shapes
