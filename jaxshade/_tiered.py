@@ -128,9 +128,10 @@ def hide_constants(args: tuple, static: frozenset) -> tuple:
     Why: a mesh, camera or texture that a traced function closes over (a loss under
     `jax.jit(jax.grad(...))`) is a constant of the program, and XLA folds what follows
     from constants at compile time, slowly: Lambert's `value_and_grad` with the mesh
-    closed over compiled in 14 s at 81,920 triangles (5 s at 1,280), the vertex stage
-    and the rasterizer's set-up evaluated by XLA's constant folder, against 1.8 s for the
-    render. XLA does not fold through the barrier, which costs nothing at run time."""
+    closed over compiled in 14-18 s at 81,920 triangles, 1024² (XLA's constant folder
+    evaluating the vertex stage and the rasterizer's set-up), 7 s with the barrier; the
+    render alone compiles in 1.8 s. XLA does not fold through the barrier, which costs
+    nothing at run time."""
     out = list(args)
     for i, a in enumerate(args):
         if i not in static:
@@ -155,7 +156,7 @@ class _Entry:
         self.state = state  # what `TieredJit.state` saves beside this program
         self.environment = ""  # JAX's settings where it was called first (see `_optimise`)
         self.started = False
-        self.untried = False  # loaded from disk and not yet run (see `TieredJit._run`)
+        self.untried = False  # loaded from disk and not yet run (see `TieredJit._run_loaded`)
 
 
 class TieredJit:
