@@ -21,7 +21,8 @@ small allocation can split the hole a call freed, so that the next call's block 
 past it and grows the heap (faulting its pages in) once more; with the earlier
 one-arena form (below), a probe of two 16 MB temporaries (tests/test_heap.py) faulted
 its block in on 4 to 9 of 48 calls, the last of them anywhere from the 6th call to the
-48th.
+48th; Lambert at 80k triangles, 1024² (one 33 MB block) faulted it in on 3 to 12 of 22
+frames after its first two, in four processes.
 
 The price: memory a call freed stays in the process (its resident size stays at its
 peak; the peak itself does not change), as JAX's GPU allocator keeps device memory; and
