@@ -117,9 +117,6 @@ import json, os, sys
 import numpy as np
 import jaxshade as js
 from jaxshade import _render, _tiered
-if os.environ.get("SAVE_JAX_HITS"):  # the old behaviour: JAX's cache hits kept too
-    _compile = _tiered._compile
-    _tiered._compile = lambda lowered, options: (_compile(lowered, options)[0], True)
 sys.path.insert(0, sys.argv[1])
 from shaders import Lambert
 cam = js.Camera.look_at(eye=(0.4, 0.5, 2.6))
@@ -157,11 +154,10 @@ def test_a_second_python_process_renders_without_tracing(tmp_path):
 
 def test_an_executable_from_jax_s_own_cache_is_not_kept(tmp_path):
     # An executable that JAX's persistent cache supplied does not serialize whole: loaded
-    # in a later process, it fails on its first call ("Function ... not found"). Four
+    # in a later process, it fails on its first call ("Function ... not found"). Two
     # processes share one cache, JAX's cache keeping every compile: the first compiles
     # and keeps the draw; with jaxshade's files removed, the second gets it from JAX's
-    # cache and keeps nothing; the third keeps it anyway (the old behaviour), and the
-    # fourth loads that broken file, removes it and compiles the draw again.
+    # cache, renders the same image and keeps nothing.
     import json
     import shutil
     import subprocess
@@ -172,10 +168,9 @@ def test_an_executable_from_jax_s_own_cache_is_not_kept(tmp_path):
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")  # fmt: skip
     exe_dir = tmp_path / "jaxshade-exec"
 
-    def run(**extra):
+    def run():
         out = subprocess.run([sys.executable, "-c", _SECOND, os.path.dirname(__file__)],
-                             env={**env, **extra}, capture_output=True, text=True,
-                             timeout=300)  # fmt: skip
+                             env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
         assert out.returncode == 0, out.stderr[-3000:]
         return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -185,14 +180,36 @@ def test_an_executable_from_jax_s_own_cache_is_not_kept(tmp_path):
     second = run()
     assert second["counts"]["from_jax"] == 1 and second["counts"]["saved"] == 0
     assert not exe_dir.exists() or not os.listdir(exe_dir)
-    third = run(SAVE_JAX_HITS="1")
-    assert third["counts"]["from_jax"] == 1 and third["counts"]["saved"] == 1
-    fourth = run()
-    assert fourth["counts"]["loaded"] == 1 and fourth["counts"]["discarded"] == 1
-    assert fourth["counts"]["quick"] == 1  # compiled again, after the broken file
-    for other in (second, third, fourth):
-        np.testing.assert_array_equal(other["image"], first["image"])
-    assert not os.listdir(exe_dir)  # the broken file is gone (the new one came from JAX's)
+    np.testing.assert_array_equal(second["image"], first["image"])
+
+
+def test_a_loaded_executable_that_does_not_run_is_compiled_again(tiers, monkeypatch):
+    # A file that loads but whose executable fails on its first call (as one that JAX's
+    # own cache had supplied did: "Function ... not found") is removed, and the draw is
+    # compiled again in the process, with the same image.
+    shader, mesh = Lambert(), js.meshes.icosphere(1)
+    first = np.asarray(js.render(shader, mesh, CAM, SIZE))
+    _tiered.wait()
+    (name,) = os.listdir(tiers / "jaxshade-exec")
+    monkeypatch.setattr(_render, "_render_jit", _fresh_render_jit())  # a new process
+    load = _execcache.load
+
+    def broken(*args):
+        raise jax.errors.JaxRuntimeError("NOT_FOUND: Function wrapped_iota not found")
+
+    def loads_broken(digest):
+        found = load(digest)
+        return None if found is None else (broken, found[1])
+
+    monkeypatch.setattr(_execcache, "load", loads_broken)
+    counts = dict(_tiered.COUNTS)
+    again = np.asarray(js.render(shader, mesh, CAM, SIZE))
+    assert _tiered.COUNTS["loaded"] == counts["loaded"] + 1
+    assert _tiered.COUNTS["discarded"] == counts["discarded"] + 1
+    assert _tiered.COUNTS["quick"] == counts["quick"] + 1  # compiled here instead
+    assert name not in os.listdir(tiers / "jaxshade-exec")  # the file that did not run
+    np.testing.assert_array_equal(again, first)
+    np.testing.assert_array_equal(np.asarray(js.render(shader, mesh, CAM, SIZE)), first)
 
 
 def test_a_loaded_draw_still_raises_its_checks(tiers, monkeypatch):
