@@ -208,8 +208,10 @@ def test_a_loaded_executable_that_does_not_run_is_compiled_again(tiers, monkeypa
     assert _tiered.COUNTS["discarded"] == counts["discarded"] + 1
     assert _tiered.COUNTS["quick"] == counts["quick"] + 1  # compiled here instead
     assert name not in os.listdir(tiers / "jaxshade-exec")  # the file that did not run
-    np.testing.assert_array_equal(again, first)
-    np.testing.assert_array_equal(np.asarray(js.render(shader, mesh, CAM, SIZE)), first)
+    np.testing.assert_array_equal(again, first)  # the same quick compile
+    # Its second call may meet the optimised executable, done in the background: equal to
+    # round-off (`close`).
+    close(np.asarray(js.render(shader, mesh, CAM, SIZE)), first)
 
 
 def test_a_loaded_draw_still_raises_its_checks(tiers, monkeypatch):
