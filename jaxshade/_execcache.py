@@ -271,17 +271,18 @@ def prune(folder: str, max_age_days: float = MAX_AGE_DAYS) -> int:
     """Remove the files of `folder` not written or loaded for `max_age_days` (an older
     jaxshade's, an edited source's: their keys never come back), and temporary files a
     killed process left. Returns how many were removed."""
-    cutoff, removed = time.time() - max_age_days * 86400.0, 0
+    now, removed = time.time(), 0
     try:
         entries = list(os.scandir(folder))
     except OSError:
         return 0
     for e in entries:
         try:
-            old = e.stat().st_mtime < cutoff
-            stale_tmp = e.name.startswith(".tmp-") and e.stat().st_mtime < time.time() - 3600
+            mtime = e.stat().st_mtime
         except OSError:
             continue
+        old = mtime < now - max_age_days * 86400.0
+        stale_tmp = e.name.startswith(".tmp-") and mtime < now - 3600
         if e.is_file() and (old or stale_tmp):
             _remove(e.path)
             removed += 1

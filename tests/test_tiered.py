@@ -113,7 +113,7 @@ def test_a_later_process_loads_the_whole_draw_without_tracing(tiers):
 
 
 _SECOND = """
-import json, os, sys
+import json, sys
 import numpy as np
 import jaxshade as js
 from jaxshade import _render, _tiered
@@ -127,23 +127,27 @@ print(json.dumps({"counts": _tiered.COUNTS, "traces": _render.TRACES["render"],
 """
 
 
-def test_a_second_python_process_renders_without_tracing(tmp_path):
-    # The same render in two fresh processes sharing a new cache: the first traces,
-    # compiles and keeps the executable; the second loads it and traces nothing (the key
-    # is the same in another process: no addresses, no hash seeds in it).
+def _in_a_new_process(cache_dir, **env_vars) -> dict:
+    """`_SECOND` run in a fresh Python process with tiers on and the persistent cache in
+    `cache_dir`: its counts, its trace count and its image."""
     import json
     import subprocess
     import sys
 
     env = {k: v for k, v in os.environ.items() if k != "JAXSHADE_NO_CACHE"}
-    env.update(JAXSHADE_TIERED="1", JAX_COMPILATION_CACHE_DIR=str(tmp_path), JAX_PLATFORMS="cpu")
-    runs = []
-    for _ in range(2):
-        out = subprocess.run([sys.executable, "-c", _SECOND, os.path.dirname(__file__)],
-                             env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
-        assert out.returncode == 0, out.stderr[-3000:]
-        runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
-    first, second = runs
+    env.update(JAXSHADE_TIERED="1", JAX_COMPILATION_CACHE_DIR=str(cache_dir), JAX_PLATFORMS="cpu",
+               **env_vars)  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", _SECOND, os.path.dirname(__file__)],
+                         env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_a_second_python_process_renders_without_tracing(tmp_path):
+    # The same render in two fresh processes sharing a new cache: the first traces,
+    # compiles and keeps the executable; the second loads it and traces nothing (the key
+    # is the same in another process: no addresses, no hash seeds in it).
+    first, second = _in_a_new_process(tmp_path), _in_a_new_process(tmp_path)
     assert first["traces"] == 1 and first["counts"]["quick"] == 1
     assert first["counts"]["saved"] == 1  # the quick executable, kept
     assert second["traces"] == 0 and second["counts"]["loaded"] == 1, (first["counts"], second)
@@ -158,22 +162,12 @@ def test_an_executable_from_jax_s_own_cache_is_not_kept(tmp_path):
     # processes share one cache, JAX's cache keeping every compile: the first compiles
     # and keeps the draw; with jaxshade's files removed, the second gets it from JAX's
     # cache, renders the same image and keeps nothing.
-    import json
     import shutil
-    import subprocess
-    import sys
 
-    env = {k: v for k, v in os.environ.items() if k != "JAXSHADE_NO_CACHE"}
-    env.update(JAXSHADE_TIERED="1", JAX_COMPILATION_CACHE_DIR=str(tmp_path), JAX_PLATFORMS="cpu",
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")  # fmt: skip
+    def run():  # JAX's own cache keeps every compile
+        return _in_a_new_process(tmp_path, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+
     exe_dir = tmp_path / "jaxshade-exec"
-
-    def run():
-        out = subprocess.run([sys.executable, "-c", _SECOND, os.path.dirname(__file__)],
-                             env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
-        assert out.returncode == 0, out.stderr[-3000:]
-        return json.loads(out.stdout.strip().splitlines()[-1])
-
     first = run()
     assert first["counts"]["saved"] == 1 and first["counts"]["from_jax"] == 0
     shutil.rmtree(exe_dir)
