@@ -34,6 +34,8 @@ import optimistix as optx
 
 import jaxshade as js
 
+from ._problem import _keep_replicated, _replicate
+
 
 __all__ = [
     "DEFAULT_LEARNING_RATE",
@@ -212,7 +214,7 @@ def _step(frozen: _Frozen, dynamic, fn, y, data, state):
     TRACES["step"] += 1
     y, state, _ = frozen.solver(dynamic).step(fn, y, data, {}, state, _TAGS)
     finite = jnp.all(jnp.isfinite(y))
-    return y, state, state.f, finite
+    return _keep_replicated((y, state, state.f, finite), fn)
 
 
 @dataclass
@@ -250,7 +252,7 @@ def run(
     """
     frozen, dynamic = _Frozen.of(make_optimiser(solver, learning_rate))
     y = jnp.asarray(np.asarray(z0, np.float32))
-    state = _init(frozen, dynamic, fn, y, data_at(0))
+    y, state = _replicate((y, _init(frozen, dynamic, fn, y, data_at(0))), fn)
     out = FirstOrder(np.asarray(y))
     for i in range(int(steps)):
         y_new, state, loss, finite = _step(frozen, dynamic, fn, y, data_at(i), state)

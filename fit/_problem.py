@@ -217,6 +217,33 @@ class _LossFn(eqx.Module):
         return self.problem.loss(_vector(z), data), None
 
 
+def _replicate(tree, fn):
+    """`tree` (host or device arrays: an iterate, a solver's state) replicated on every
+    device of the mesh `fn`'s views are sharded over (`_Problem.views_mesh`), as the
+    compiled step takes and returns them (`_keep_replicated`); unchanged on one device.
+    A jit specialises on its inputs' shardings: a step first fed single-device arrays,
+    then its own outputs, spread over the devices, compiled two or three times (2-3 s
+    each at 16²)."""
+    mesh = getattr(getattr(fn, "problem", None), "views_mesh", None)
+    if mesh is None:
+        return tree
+    from jaxshade import _shard
+
+    return _shard.place(tree, mesh, _shard.P())
+
+
+def _keep_replicated(tree, fn):
+    """Inside a compiled step: `tree` constrained to be replicated on `fn`'s views mesh
+    (the per-view residuals come out of `shard_map` split over it), as `_replicate`
+    placed the step's inputs; unchanged on one device."""
+    mesh = getattr(getattr(fn, "problem", None), "views_mesh", None)
+    if mesh is None:
+        return tree
+    from jaxshade import _shard
+
+    return jax.lax.with_sharding_constraint(tree, _shard.NamedSharding(mesh, _shard.P()))
+
+
 def _vector(y) -> jax.Array:
     """z as one (k,) array. Nelder-Mead is given z as a tuple of k scalars: optimistix
     0.1.0 builds a degenerate starting simplex for a vector leaf (it perturbs rows 0 and

@@ -64,7 +64,17 @@ import optimistix as optx
 from ._integers import _freeze_integers, _integer_phase, polish
 from ._lm import LevenbergMarquardt, _State as _LMState
 from ._params import Packing, Transform
-from ._problem import _Data, _level_filters, _LossFn, _Problem, _ResidualFn, _vector, _View
+from ._problem import (
+    _Data,
+    _keep_replicated,
+    _level_filters,
+    _LossFn,
+    _Problem,
+    _replicate,
+    _ResidualFn,
+    _vector,
+    _View,
+)
 from ._scene import Scene
 
 
@@ -143,10 +153,10 @@ def _scan_loss(problem: _Problem, z, data, start: int, stop: int, value):
 
 @eqx.filter_jit
 def _scan_sharded(problem: _Problem, z, data, start: int, stop: int, values, mesh):
-    """`_scan_loss` at each of `values` (m,) (m a multiple of the device count), the
-    candidates sharded over `mesh`'s devices: each device scores its m / D candidates
-    one after another (`lax.map`: under `vmap` the rasterizer's loops would run to the
-    slowest candidate). Returns (m,) losses."""
+    """`_scan_loss` at each of `values` (m,) (m a multiple of the device count; `scan`
+    gives one per device), the candidates sharded over `mesh`'s devices: each device
+    scores its m / D candidates one after another (`lax.map`: under `vmap` the
+    rasterizer's loops would run to the slowest candidate). Returns (m,) losses."""
     from jaxshade import _shard
 
     one = lambda v, sh: _scan_loss(sh[0], sh[1], sh[2], start, stop, v)
@@ -163,7 +173,7 @@ def _solver_step(solver, fn, y, data, dynamic, static):
     state = eqx.combine(dynamic, static)
     y, state, _ = solver.step(fn, y, data, {}, state, _TAGS)
     dynamic, _ = eqx.partition(state, eqx.is_array)
-    return y, dynamic, _state_loss(state), _trial_finite(state)
+    return _keep_replicated((y, dynamic, _state_loss(state), _trial_finite(state)), fn)
 
 
 _evaluate_step = _solver_step
@@ -432,6 +442,7 @@ class _Session:
         y = jnp.asarray(np.asarray(z, np.float32))
         state = _solver_init(solver, fn, y, data, f_struct)
         dynamic, static = eqx.partition(state, eqx.is_array)
+        y, dynamic = _replicate((y, dynamic), fn)
         _, dynamic, _, _ = _evaluate_step(solver, fn, y, data, dynamic, static)
         self.renders += 1
         k = self.packing.size
@@ -441,7 +452,7 @@ class _Session:
             nan = np.full((n,), np.nan, np.float32)
             return _Start(np.asarray(z), size, loss, nan, np.full((n, k), np.nan, np.float32))
         if jacobian:
-            dynamic = solver.probe(dynamic)
+            dynamic = _replicate(solver.probe(dynamic), fn)
             _, dynamic, _, _ = _evaluate_step(solver, fn, y, data, dynamic, static)
             self.renders += k
         r = np.asarray(dynamic.residual)
@@ -460,11 +471,17 @@ class _Session:
         if mesh is not None and len(values) > 1:  # several devices: the candidates split
             from jaxshade import _shard
 
+            # One candidate per device a call, so that every scan (8 candidates or 32)
+            # is the same program: one compile, not one per candidate count.
+            d = mesh.devices.size
             n = _shard.padded_length(len(values), mesh)
             padded = _shard.pad_batch(np.asarray(values, np.float32), n)
-            placed = _shard.place(padded, mesh, _shard.P(_shard.AXIS))  # each device its own
-            losses = _scan_sharded(problem, zz, data, sl.start, sl.stop, placed, mesh)
-            out = list(np.asarray(_shard.gather(losses))[: len(values)])
+            calls = [  # each device its own candidate
+                _scan_sharded(problem, zz, data, sl.start, sl.stop,
+                              _shard.place(padded[i : i + d], mesh, _shard.P(_shard.AXIS)), mesh)
+                for i in range(0, n, d)
+            ]  # fmt: skip
+            out = list(np.concatenate([np.asarray(_shard.gather(x)) for x in calls])[: len(values)])
         else:
             out = [_scan_loss(problem, zz, data, sl.start, sl.stop, jnp.float32(v))
                    for v in values]  # fmt: skip
@@ -518,6 +535,7 @@ class _Session:
             state, prev = solver.seed(state, start.residual, start.jac), start.loss
             loss = prev
         dynamic, static = eqx.partition(state, eqx.is_array)
+        y, dynamic = _replicate((y, dynamic), fn)
         done, result = _solver_terminate(solver, fn, y, data, dynamic, static)
         last_good, shrinks = np.asarray(_vector(y)), _shrinks(dynamic)
         self.bar.set_description(f"fit ({label})")

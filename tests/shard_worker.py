@@ -45,9 +45,9 @@ def kwargs(fx) -> dict:
     return {k: v for k, v in fx.render_kwargs().items() if k != "time"}
 
 
-def fit_views(devices=None):
+def fit_views(devices=None, solver="auto"):
     """A 4-view fit of Lambert's ambient (icosphere(1), 16²): the targets rendered at
-    0.3, the fit started from the default 0.1."""
+    0.3, the fit started from the default 0.1 (`solver`: fit's)."""
     from shaders import Lambert
 
     import jaxshade as js
@@ -59,8 +59,9 @@ def fit_views(devices=None):
     hidden = {"ambient": 0.3}
     targets = [np.asarray(js.render(shader, mesh, c, SIZE, hidden)) for c in cams]
     return fit.fit(shader, mesh, cameras=cams, targets=targets, times=[0.0, 0.25, 0.5, 0.75],
-                   params=["ambient"], size=SIZE, max_steps=30, progress=False,
-                   antialias=False, devices=devices)  # fmt: skip
+                   params=["ambient"], size=SIZE, progress=False,
+                   max_steps=30 if solver == "auto" else None,
+                   antialias=False, devices=devices, solver=solver)  # fmt: skip
 
 
 def integer_fit():
@@ -145,20 +146,32 @@ def devices_mode(out_path: str) -> None:
             calls.append([int(mesh.devices.size), int(b[1].shape[0])]),
             shard_vmap(f, b, *a, mesh=mesh, **k),
         )[1]
+        compiles = []  # the solver step's compiles: its inputs' shardings stay put
+        jax.monitoring.register_event_duration_secs_listener(
+            lambda event, _, fun_name="", **k: compiles.append(fun_name)
+            if event.endswith("backend_compile_duration") else None
+        )  # fmt: skip
         r = fit_views()  # the single-device reference is computed by the test
         js._shard.shard_vmap = shard_vmap
         out["fit"] = {"ambient": float(r.params["ambient"]), "loss": float(r.loss),
                       "steps": int(r.steps), "success": bool(r.success),
-                      "sharded_calls": calls}  # fmt: skip
+                      "sharded_calls": calls,
+                      "step_compiles": compiles.count("jit(_solver_step)")}  # fmt: skip
+        del compiles[:]  # the same with Adam (its own compiled step)
+        r = fit_views(solver=js.fit.Adam(steps=4))
+        out["adam"] = {"loss": float(r.loss), "start": float(r.history[0]),
+                       "step_compiles": compiles.count("jit(_step)")}  # fmt: skip
     if "--fit" in sys.argv:  # an integer search: its candidates split over the devices
         from jaxshade.fit import _solve
 
         scans, sharded = [], _solve._scan_sharded
         _solve._scan_sharded = lambda *a: (scans.append(int(a[5].shape[0])), sharded(*a))[1]
+        del compiles[:]
         r = integer_fit()
         _solve._scan_sharded = sharded
         out["integer"] = {"k": int(r.params["k"]), "loss": float(r.loss), "scans": scans,
-                          "success": bool(r.success)}  # fmt: skip
+                          "success": bool(r.success),
+                          "compiles": compiles.count("jit(_scan_sharded)")}  # fmt: skip
     with open(out_path, "w") as f:
         json.dump(out, f)
 

@@ -97,6 +97,11 @@ def test_fit_views_sharded_equals_single_device(four_devices, single_fit):
     r = four_devices["fit"]
     # The views' renders went through shard_map over the 4 devices (4 views per batch).
     assert r["sharded_calls"] and all(c == [4, 4] for c in r["sharded_calls"])
+    # One compile of the solver's step for the whole fit (the start check included): its
+    # iterate and state are placed on the 4 devices as the step returns them.
+    assert r["step_compiles"] == 1
+    adam = four_devices["adam"]  # and so with Adam's step
+    assert adam["step_compiles"] == 1 and adam["loss"] < adam["start"]
     assert abs(single_fit.params["ambient"] - 0.3) < 1e-4  # the fit converged from 0.1
     assert abs(r["ambient"] - single_fit.params["ambient"]) < 1e-6
     assert r["steps"] == single_fit.steps and r["success"] == single_fit.success
@@ -107,8 +112,9 @@ def test_integer_candidates_sharded_equal_one_device(four_devices):
     import shard_worker
 
     r, one = four_devices["integer"], shard_worker.integer_fit()
-    # the scans of the integer search went through shard_map, candidates padded to 4s
-    assert r["scans"] and all(n % 4 == 0 for n in r["scans"]) and max(r["scans"]) >= 8
+    # The scans of the integer search went through shard_map, one candidate per device
+    # a call (the 8 candidates: 2 calls), all one program.
+    assert len(r["scans"]) >= 2 and all(n == 4 for n in r["scans"]) and r["compiles"] == 1
     assert one.params["k"] == 5 and r["k"] == 5 and r["success"] and one.success
     np.testing.assert_allclose(r["loss"], one.loss, rtol=1e-6, atol=1e-12)
 
