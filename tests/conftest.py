@@ -4,6 +4,8 @@ import gc
 import os
 import sys
 
+import pytest
+
 
 sys.path.insert(0, os.path.dirname(__file__))  # tests/reference.py, tests/gl_reference.py
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -25,30 +27,29 @@ if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
     flags = os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false"
     os.environ["XLA_FLAGS"] = flags.strip()
 
-# One XLA compilation cache per test run, shared by its processes: the xdist workers and
-# the subprocesses tests start inherit it through the environment (JAX reads these
-# variables when it is imported). Under `--dist loadfile` two files that draw the same
-# program (an effect at 24 x 24 in test_cli's demo, test_effects_seed2 and test_glsl) may
-# land on different workers; the second then loads the executable instead of compiling
-# it again. It starts empty and is removed when the run ends (by the process that made it:
-# the controller, or the only process without xdist), so runs stay hermetic.
-if "JAXSHADE_TEST_XLA_CACHE" not in os.environ:
-    import atexit
-    import shutil
-    import tempfile
+# No persistent XLA cache for the run as a whole: writing every executable to it
+# (compressed) cost 10-20% of each compile, about 60 s of the suite's CPU time, for
+# 2-9 s of programs that two files happened to share. The tests that need one (an
+# executable must reach it) take the `xla_cache` fixture.
 
-    _cache = tempfile.mkdtemp(prefix="jaxshade-tests-xla-")
-    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
-    os.environ["JAXSHADE_TEST_XLA_CACHE"] = _cache
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
-    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"  # eager ops too
-    os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
-if "jax" in sys.modules and os.environ.get("JAX_COMPILATION_CACHE_DIR"):  # imported first
+
+@pytest.fixture
+def xla_cache(tmp_path):
+    """JAX's persistent compilation cache on, in a directory of the test's own, for every
+    compile however quick or small; off again (and JAX's cache object dropped) after."""
     import jax
+    from jax._src import compilation_cache
 
-    jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    names = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
+             "jax_persistent_cache_min_entry_size_bytes")  # fmt: skip
+    old = {n: getattr(jax.config, n) for n in names}
+    compilation_cache.reset_cache()
+    for n, v in zip(names, (str(tmp_path / "xla"), 0.0, 0), strict=True):
+        jax.config.update(n, v)
+    yield tmp_path / "xla"
+    for n, v in old.items():
+        jax.config.update(n, v)
+    compilation_cache.reset_cache()
 
 
 # The files of 8 s or more, longest first (measured 2026-12-24; the others keep their
@@ -86,16 +87,8 @@ LONGEST_FIRST = (
 )
 
 
-# Files that draw what longer files compile (the demo's 12 effects at 24 x 24, also in
-# test_effects_seed2 and test_glsl): run last, they load those programs from the run's
-# cache instead of compiling them at the same time on the other worker (measured
-# 2026-12-25: both workers compiled 4 multi-pass programs, 8.7 s, twice).
-LAST = ("test_cli.py",)
-
-
 def pytest_collection_modifyitems(items):
     rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    rank.update({name: len(LONGEST_FIRST) + 1 + i for i, name in enumerate(LAST)})
     items.sort(key=lambda item: rank.get(item.path.name, len(LONGEST_FIRST)))
 
 

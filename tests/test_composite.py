@@ -139,12 +139,12 @@ def test_gradient_through_one_pass_compositing_matches_finite_differences():
     np.testing.assert_allclose(np.asarray(jf), np.asarray(g), rtol=1e-5, atol=1e-6)
 
 
-def test_fragment_budget_overflow_raises_instead_of_dropping(caplog):
+def test_fragment_budget_overflow_raises_instead_of_dropping(caplog, xla_cache):
     mesh, *_ = soup(40, seed=5)
     p = js.Pass(VCOLOR, mesh, blending="additive", depth_write=False, antialias=False,
                 max_fragments=16)  # fmt: skip
     # The check is an output of the program, not a host callback, so that XLA's
-    # executable is written to the persistent cache (the suite's, tests/conftest.py).
+    # executable is written to the persistent cache (`xla_cache`, tests/conftest.py).
     caplog.set_level(logging.DEBUG, logger="jax._src.compiler")
     caplog.set_level(logging.DEBUG, logger="jax._src.compilation_cache")
     with pytest.raises(RuntimeError, match=r"more than max_fragments=16 fragments"):

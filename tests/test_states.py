@@ -602,11 +602,11 @@ class KillDark(VColor):
         return c
 
 
-def test_killed_layers_peel_into_a_cached_program_and_too_many_raise(caplog):
+def test_killed_layers_peel_into_a_cached_program_and_too_many_raise(caplog, xla_cache):
     """A single-pass `render` whose fragments `kill` is peeled front to back: two killed
     quads in front of a kept one show the kept one. Its layer check is an output of the
-    program, not a host callback, so the executable reaches the persistent cache (the
-    suite's, tests/conftest.py); 70 killed layers, over `max_layers`' 64, raise."""
+    program, not a host callback, so the executable reaches the persistent cache
+    (`xla_cache`, tests/conftest.py); 70 killed layers, over `max_layers`' 64, raise."""
     dark, light = (0.1, 0.2, 0.3, 1.0), (0.9, 0.8, 0.7, 1.0)
     stack = lambda n: quads(*[(-1, 1, -1, 1, -0.9 + 0.02 * i, dark, True) for i in range(n)],
                             (-0.5, 0.5, -0.5, 0.5, 0.95, light, True))  # fmt: skip
