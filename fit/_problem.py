@@ -217,6 +217,12 @@ class _LossFn(eqx.Module):
         return self.problem.loss(_vector(z), data), None
 
 
+def _views_mesh(fn):
+    """The device mesh the views of `fn` (a `_ResidualFn` or `_LossFn`) are sharded
+    over (`_Problem.views_mesh`), or None."""
+    return getattr(getattr(fn, "problem", None), "views_mesh", None)
+
+
 def _replicate(tree, fn):
     """`tree` (host or device arrays: an iterate, a solver's state) replicated on every
     device of the mesh `fn`'s views are sharded over (`_Problem.views_mesh`), as the
@@ -224,7 +230,7 @@ def _replicate(tree, fn):
     A jit specialises on its inputs' shardings: a step first fed single-device arrays,
     then its own outputs, spread over the devices, compiled two or three times (2-3 s
     each at 16²)."""
-    mesh = getattr(getattr(fn, "problem", None), "views_mesh", None)
+    mesh = _views_mesh(fn)
     if mesh is None:
         return tree
     from jaxshade import _shard
@@ -236,7 +242,7 @@ def _keep_replicated(tree, fn):
     """Inside a compiled step: `tree` constrained to be replicated on `fn`'s views mesh
     (the per-view residuals come out of `shard_map` split over it), as `_replicate`
     placed the step's inputs; unchanged on one device."""
-    mesh = getattr(getattr(fn, "problem", None), "views_mesh", None)
+    mesh = _views_mesh(fn)
     if mesh is None:
         return tree
     from jaxshade import _shard

@@ -27,9 +27,10 @@ if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
     flags = os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false"
     os.environ["XLA_FLAGS"] = flags.strip()
 
-# No persistent XLA cache for the run as a whole: writing every executable to it
-# (compressed) cost 10-20% of each compile, about 60 s of the suite's CPU time, for
-# 2-9 s of programs that two files happened to share. The tests that need one (an
+# No persistent XLA cache for the run as a whole: it wrote every executable (compressed),
+# which cost 8-10% on two compile-bound files run alone (test_states and test_antialias),
+# for 2-9 s of programs that two files happened to share; over the whole suite the
+# difference was within the machine's noise (2026-12-25). The tests that need one (an
 # executable must reach it) take the `xla_cache` fixture.
 
 

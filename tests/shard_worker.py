@@ -146,7 +146,7 @@ def devices_mode(out_path: str) -> None:
             calls.append([int(mesh.devices.size), int(b[1].shape[0])]),
             shard_vmap(f, b, *a, mesh=mesh, **k),
         )[1]
-        compiles = []  # the solver step's compiles: its inputs' shardings stay put
+        compiles = []  # the functions compiled, by name: each step compiles once
         jax.monitoring.register_event_duration_secs_listener(
             lambda event, _, fun_name="", **k: compiles.append(fun_name)
             if event.endswith("backend_compile_duration") else None
@@ -161,7 +161,8 @@ def devices_mode(out_path: str) -> None:
         r = fit_views(solver=js.fit.Adam(steps=4))
         out["adam"] = {"loss": float(r.loss), "start": float(r.history[0]),
                        "step_compiles": compiles.count("jit(_step)")}  # fmt: skip
-    if "--fit" in sys.argv:  # an integer search: its candidates split over the devices
+
+        # An integer search: its candidates split over the devices.
         from jaxshade.fit import _solve
 
         scans, sharded = [], _solve._scan_sharded
