@@ -36,6 +36,7 @@ from jaxtyping import Array, Float, Int
 from . import _linear
 from ._members import any_member
 from ._raster import SUBPIXEL, Rast, pixel_ndc_at
+from ._segscan import prefix_sum
 
 
 def edge_line(xj, yj, wj, xk, yk, wk) -> tuple[Any, Any, Any]:
@@ -237,7 +238,7 @@ def _compaction(mask: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     shifts = jnp.arange(WORD, dtype=jnp.uint32)
     words = jnp.sum(flags.astype(jnp.uint32) << shifts, axis=1, dtype=jnp.uint32)
     counts = jax.lax.population_count(words).astype(jnp.int32)
-    return words, counts, jnp.cumsum(counts)
+    return words, counts, prefix_sum(counts)
 
 
 def _select(table, start, size: int) -> tuple[jax.Array, jax.Array]:

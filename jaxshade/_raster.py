@@ -47,6 +47,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
+from ._segscan import prefix_sum
+
 
 Culling = Literal["back", "front", "none"]
 CULLING_MODES = ("back", "front", "none")
@@ -544,7 +546,7 @@ def _bins(pieces, ok, tri_index, size, tile, grid, classes):
     pair (P,), each piece's end pair (P,)): a piece's [start, end) pair range in that
     class's loop (empty where it draws nothing or uses the other class)."""
     ftab, itab, ntiles = _setup(pieces, ok, tri_index, size, tile, grid, classes)
-    ends = jnp.cumsum(ntiles, axis=1)
+    ends = prefix_sum(ntiles)
     return ftab, itab, [(tile << k, ends[k] - ntiles[k], ends[k]) for k in range(len(ntiles))]
 
 
@@ -591,7 +593,7 @@ def _bin(pos, tri, size, culling, depth_test, tile):
     inter = lambda x, a: jnp.swapaxes(x.reshape(x.shape[:a] + (2, n_tri) + x.shape[a + 1:]),
                                       a, a + 1).reshape(x.shape)  # fmt: skip
     ftab, itab, ntiles = inter(tabs[0], 0), inter(tabs[1], 0), inter(tabs[2], 1)
-    ends = jnp.cumsum(ntiles[0])
+    ends = prefix_sum(ntiles[0])
     return ftab, itab, [(tile, ends - ntiles[0], ends)]
 
 

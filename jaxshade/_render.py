@@ -46,6 +46,7 @@ from ._raster import (
     pixel_ndc_rows,
     raster_keys,
 )
+from ._segscan import compact, segmented_compose
 from ._shader import program_of as _program  # a shader's own errors pass unchanged
 from ._states import States, blend, blend_affine, is_affine, make_states
 from ._texture import construct_mip, texture
@@ -711,12 +712,13 @@ def _composite_tiles(d: _Draw, color, depth):
     kill's alive flag as coverage), and such maps compose associatively. The draw's
     (triangle, tile) pairs are enumerated in submission order and taken `_CHUNK` at a
     time, in order: a chunk's pairs are stable-sorted by tile, shaded, each tile's maps
-    are composed by a segmented associative scan, and the composition is applied to the
-    target once. So the cost is the covered tiles, not the depth of the overlap. The
-    chunks are a bounded `lax.scan` of `lax.cond`s (reverse- and forward-mode AD work;
-    chunks past the last pair cost one test). More pairs than the draw's budget
-    (`max_fragments`, 64 per pixel by default, counted as 16 per pair) raises: nothing
-    is dropped.
+    are composed by a segmented scan (`jaxshade._segscan.segmented_compose`: loops of 64
+    steps, where `lax.associative_scan` compiled for 3 s in every blended draw), and the
+    composition is applied to the target once. So the cost is the covered tiles, not the
+    depth of the overlap. The chunks are a bounded `lax.scan` of `lax.cond`s (reverse-
+    and forward-mode AD work; chunks past the last pair cost one test). More pairs than
+    the draw's budget (`max_fragments`, 64 per pixel by default, counted as 16 per pair)
+    raises: nothing is dropped.
     """
     st, (w_img, h_img), tri = d.st, d.size, d.tri
     n_pix, ntx = w_img * h_img, -(-w_img // TILE)
@@ -734,11 +736,6 @@ def _composite_tiles(d: _Draw, color, depth):
     mode = _Mode("none", "first", st.depth_test, jnp.concatenate([depth.reshape(-1), jnp.ones(1)]))
     off = jnp.arange(TILE * TILE, dtype=jnp.int32)
     mask = jnp.array(st.color_mask)
-
-    def compose(x, y):  # y after x, restarting where y opens a tile's segment
-        (xa, xb, xf), (ya, yb, yf) = x, y
-        f = yf[:, None, None]
-        return jnp.where(f, ya, ya * xa), jnp.where(f, yb, ya * xb + yb), xf | yf
 
     def run(flat, k):
         args = (k * _CHUNK, ftab, itab, starts, ends, d.size, TILE, _CHUNK, mode)
@@ -760,7 +757,7 @@ def _composite_tiles(d: _Draw, color, depth):
         a = jnp.where(mask, 1.0 + alive * (a - 1.0), 1.0)  # killed / uncovered: identity
         b = jnp.where(mask, alive * b, 0.0)
         first = jnp.concatenate([jnp.ones((1,), bool), tile_id[1:] != tile_id[:-1]])
-        a, b, _ = jax.lax.associative_scan(compose, (a, b, first))
+        a, b = segmented_compose(a, b, first)  # each tile's maps, in order
         last = jnp.concatenate([tile_id[1:] != tile_id[:-1], jnp.ones((1,), bool)])
         dst = flat[jnp.minimum(pix, n_pix - 1)]
         write = jnp.where(last[:, None], pix, n_pix).reshape(-1)
@@ -785,7 +782,7 @@ def _shade_covered(d: _Draw, t, ndc, covered):
     """
     n = t.shape[0]
     half = -(-n // 2)
-    idx = jnp.nonzero(covered, size=2 * half, fill_value=n - 1)[0]  # covered first
+    idx = compact(covered, 2 * half, n - 1)  # covered first
     count = jnp.sum(covered)
 
     def one(k):
