@@ -1,4 +1,6 @@
-"""A segmented inclusive scan of per-pixel affine maps, cheap to compile and to run.
+"""Scans that are cheap to compile and to run: a segmented scan of affine maps (one-pass
+blended compositing), and integer prefix sums and compaction (binning, the blends'
+fragments, the antialiasing's pairs).
 
 One-pass blended compositing (`jaxshade._render._composite_tiles`) composes, for each
 tile, the maps dst -> a * dst + b of its fragments in submission order. The fragments
@@ -24,7 +26,7 @@ GROUP = 64  # elements a sequential step covers at each level (4,096 = 64^2: 2 l
 
 
 def _restart(f, like):
-    """`f` (n, g) bool with singleton axes appended to broadcast against `like`."""
+    """The bool array `f` with singleton axes appended, to broadcast against `like`."""
     return f.reshape(f.shape + (1,) * (like.ndim - f.ndim))
 
 
