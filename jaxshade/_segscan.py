@@ -59,6 +59,8 @@ def segmented_compose(a, b, first, group: int = GROUP):
     and reverse mode; `group` (>= 2) is the sequential step's length.
     """
     n = a.shape[0]
+    if n == 0:
+        return a, b
     if n <= group:
         f = first.reshape(n, 1)
         ra, rb, _ = _sequential(a[:, None], b[:, None], f)
@@ -101,6 +103,8 @@ def prefix_sum(x):
         c = c + v
         return c, c
 
+    if x.shape[-1] == 0:
+        return x
     xs = jnp.moveaxis(x, -1, 0)
     return jnp.moveaxis(jax.lax.scan(step, jnp.zeros_like(xs[0]), xs)[1], 0, -1)
 

@@ -100,3 +100,9 @@ def test_compact_equals_nonzero(size):
     want = jnp.nonzero(mask, size=size, fill_value=99)[0]
     np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
     assert 40 < mask.sum() < 100  # truncated at 40, filled at 100
+
+
+def test_empty_sequences_pass_through():
+    assert prefix_sum(jnp.zeros((2, 0), jnp.int32)).shape == (2, 0)
+    a, b = segmented_compose(jnp.zeros((0, 2)), jnp.zeros((0, 2)), jnp.zeros((0,), bool))
+    assert a.shape == b.shape == (0, 2)
