@@ -3,8 +3,8 @@
 `segmented_compose` against a NumPy fold of the affine maps, segment by segment, at
 lengths around its group size (one level, two, a padded last group) and with groups of
 2 and 3 (deep recursions); its forward- and reverse-mode derivatives against those of a
-plain Python loop of the same compositions. `prefix_sum` against `np.cumsum`, `compact`
-against `jnp.nonzero`.
+plain loop of the same compositions (the fold, in jax.numpy). `prefix_sum` against
+`np.cumsum`, `compact` against `jnp.nonzero`.
 """
 
 from __future__ import annotations
@@ -26,16 +26,18 @@ def _maps(n: int, seed: int, tail=(3,)):
     return a, b, first
 
 
-def _fold(a, b, first):
-    """NumPy: the composition of each segment's maps up to every element, in order."""
-    out_a, out_b = np.empty_like(a), np.empty_like(b)
-    ca, cb = np.ones_like(a[0]), np.zeros_like(b[0])
+def _fold(a, b, first, xp=np):
+    """The composition of each segment's maps up to every element, in order, as a plain
+    loop of `xp` (NumPy, or jax.numpy for its derivatives) operations."""
+    outs_a, outs_b = [], []
+    ca, cb = xp.ones_like(a[0]), xp.zeros_like(b[0])
     for i in range(a.shape[0]):
         if first[i]:
-            ca, cb = np.ones_like(a[0]), np.zeros_like(b[0])
+            ca, cb = xp.ones_like(a[0]), xp.zeros_like(b[0])
         ca, cb = a[i] * ca, a[i] * cb + b[i]  # x -> a_i (ca x + cb) + b_i
-        out_a[i], out_b[i] = ca, cb
-    return out_a, out_b
+        outs_a.append(ca)
+        outs_b.append(cb)
+    return xp.stack(outs_a), xp.stack(outs_b)
 
 
 @pytest.mark.parametrize(("n", "group"), [(1, GROUP), (GROUP, GROUP), (GROUP + 1, GROUP),
@@ -51,35 +53,26 @@ def test_segmented_compose_equals_a_fold_of_the_maps(n, group):
         assert first[1:].any() and not first.all()  # segments of several maps were tested
 
 
-def _loop(a, b, first):
-    """The same compositions written as a plain loop of jax.numpy operations."""
-    outs_a, outs_b = [], []
-    ca, cb = jnp.ones_like(a[0]), jnp.zeros_like(b[0])
-    for i in range(a.shape[0]):
-        if first[i]:
-            ca, cb = jnp.ones_like(a[0]), jnp.zeros_like(b[0])
-        ca, cb = a[i] * ca, a[i] * cb + b[i]
-        outs_a.append(ca)
-        outs_b.append(cb)
-    return jnp.stack(outs_a), jnp.stack(outs_b)
-
-
 def test_segmented_compose_derivatives_equal_a_loops_in_both_modes():
     a, b, first = _maps(37, seed=4, tail=(2,))
     w = jnp.asarray(np.random.default_rng(5).uniform(0.5, 1.5, (2, 37, 2)), jnp.float32)
 
     def scalar(fn):
-        return lambda a, b: jnp.sum(w[0] * fn(a, b)[0] + w[1] * fn(a, b)[1])
+        def f(a, b):
+            ra, rb = fn(a, b)
+            return jnp.sum(w[0] * ra + w[1] * rb)
+
+        return f
 
     ours = scalar(lambda a, b: segmented_compose(a, b, jnp.asarray(first), 4))
-    loop = scalar(lambda a, b: _loop(a, b, first))
+    loop = scalar(lambda a, b: _fold(a, b, first, jnp))
     got = jax.jit(jax.grad(ours, argnums=(0, 1)))(a, b)
     want = jax.grad(loop, argnums=(0, 1))(a, b)
     for g, h in zip(got, want, strict=True):
         np.testing.assert_allclose(np.asarray(g), np.asarray(h), rtol=1e-5, atol=1e-5)
         assert np.abs(np.asarray(h)).max() > 0.1  # a derivative that does not vanish
-    ta, tb = (jnp.asarray(np.random.default_rng(6).normal(size=a.shape), jnp.float32)
-              for _ in range(2))  # fmt: skip
+    rng = np.random.default_rng(6)  # two different tangent directions
+    ta, tb = (jnp.asarray(rng.normal(size=a.shape), jnp.float32) for _ in range(2))
     _, got_t = jax.jit(lambda a, b: jax.jvp(ours, (a, b), (ta, tb)))(a, b)
     _, want_t = jax.jvp(loop, (a, b), (ta, tb))
     np.testing.assert_allclose(float(got_t), float(want_t), rtol=1e-5)
