@@ -43,7 +43,8 @@ def error_if(x: Any, pred: jax.Array, msg: str) -> Any:
 
     Only call it at the trace level of the collecting program's own body (not inside a
     `lax.scan`, `cond`, `vmap` or custom derivative of its own): a collected `pred` is
-    returned by that program."""
+    returned by that program. A loop body may open a `collecting()` of its own and
+    return its flags as outputs (`jaxshade._passes._draw_group`)."""
     stack = getattr(_LOCAL, "stack", None)
     if stack:
         stack[-1].append((pred, msg))

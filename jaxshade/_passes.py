@@ -10,6 +10,9 @@ off-screen colour + depth target (cleared to `clear` on first use) that later pa
 sample as the textures `"name"` (RGBA) and `"name.depth"` (window depth, in every
 channel). Several passes may draw into the same target: they depth-test against it. A
 pass without a target draws to the screen. Everything is differentiable across passes.
+Consecutive passes of one shader, size and states into fresh buffers (a scene seen from
+several cameras, each into its own target) are drawn as one batch: the draw compiles
+once for all of them.
 """
 
 from __future__ import annotations
@@ -140,6 +143,19 @@ def render_passes(
     """
     ensure_default_cache()
     w_img, h_img = check_size(size)
+    statics, dyn = _pass_inputs(passes, (w_img, h_img), textures)
+    bg = check_rgba(background, "`background`")
+    key = (tuple(statics), (w_img, h_img))
+    t = _xp(time).asarray(time, np.float32)
+    screen, targets, flags = _passes_jit(*key, dyn, bg, t)
+    screen, targets = _checks.raise_for(key, (screen, targets), flags, (dyn, bg, t))
+    return (screen, targets) if return_targets else screen
+
+
+def _pass_inputs(passes: Sequence[Pass], size: tuple[int, int], textures) -> tuple[list, list]:
+    """The passes, validated and in drawing order, as (statics, dyn): per pass, its static
+    (program, target size, states, target, texture sources) and its dynamic (params,
+    attributes, triangles, camera, user textures, transform, clear colour, topology)."""
     ordered = order_passes(passes)
     user = dict(textures or {})
     sources = _texture_sources(ordered, user)
@@ -149,8 +165,8 @@ def render_passes(
         culling = p.culling or getattr(p.shader, "culling", "back")
         st = make_states(p.blending, p.depth_test, p.depth_write, culling, p.color_mask,
                          p.antialias, p.max_layers, p.max_fragments)  # fmt: skip
-        tsize = check_size(p.size) if p.size is not None else (w_img, h_img)
-        if p.target is None and tsize != (w_img, h_img):
+        tsize = check_size(p.size) if p.size is not None else size
+        if p.target is None and tsize != size:
             raise ValueError(f"{p.label} draws to the screen, so its size must be {size}")
         user_tex = {k: user[k] for k, v in src.items() if v == "user"}
         tex = _check_textures(tuple(user_tex), user_tex)
@@ -161,12 +177,7 @@ def render_passes(
         statics.append((prog, tsize, st, p.target, tuple(sorted(src.items()))))
         nbr = mesh_topology(p.mesh) if st.antialias != "off" else None
         dyn.append((check_params(prog, p.params), attrs, tri, cam, tex, xf, clear, nbr))
-    bg = check_rgba(background, "`background`")
-    key = (tuple(statics), (w_img, h_img))
-    t = _xp(time).asarray(time, np.float32)
-    screen, targets, flags = _passes_jit(*key, dyn, bg, t)
-    screen, targets = _checks.raise_for(key, (screen, targets), flags, (dyn, bg, t))
-    return (screen, targets) if return_targets else screen
+    return statics, dyn
 
 
 def _as_texture(depth: jax.Array) -> jax.Array:
@@ -189,29 +200,113 @@ def _draw_passes(statics, size, dyn, bg, time):
     # depth gather per fragment test).
     screen = (jnp.broadcast_to(bg, (h_img, w_img, 4)), None)
     targets: dict[str, tuple[jax.Array, jax.Array]] = {}
-    for (prog, tsize, st, target, src), (params, attrs, tri, cam, tex, xf, clear, nbr) in zip(
-        statics, dyn, strict=True
-    ):
-        tex = dict(tex)
-        for name, kind in src:
+    for group in _groups(statics, dyn):
+        drawn = []  # per pass: (target, its own inputs, its base colour, colour, depth)
+        for i in group:
+            _, tsize, _, target, src = statics[i]
+            params, attrs, tri, cam, tex, xf, clear, nbr = dyn[i]
+            if target is None:
+                color, depth = screen
+            elif target in targets:
+                color, depth = targets[target]
+            else:
+                color, depth = jnp.broadcast_to(clear, (tsize[1], tsize[0], 4)), None
+            base = bg if target is None else clear
+            drawn.append((target, (params, attrs, tri, cam, tex, xf, nbr), base, color, depth))
+        # The targets they sample: the same for every pass of a run (`_groups`).
+        sampled = {}
+        for name, kind in statics[group[0]][4]:
             if kind == "target":
-                base = name[: -len(".depth")] if name.endswith(".depth") else name
-                col, dep = targets[base]
-                tex[name] = _as_texture(dep) if name.endswith(".depth") else col
-        if target is None:
-            color, depth = screen
-        elif target in targets:
-            color, depth = targets[target]
-        else:
-            tw, th = tsize
-            color, depth = jnp.broadcast_to(clear, (th, tw, 4)), None
-        d = _Draw(prog, tsize, st, params, attrs, tri, cam, tex, time, xf, nbr)
-        out = draw_into(d, color, depth)
-        if target is None:
-            screen = out
-        else:
-            targets[target] = out
+                col, dep = targets[_base(name)]
+                sampled[name] = _as_texture(dep) if name.endswith(".depth") else col
+        prog, tsize, st = statics[group[0]][:3]
+
+        def draw_one(own, color, depth, prog=prog, tsize=tsize, st=st, sampled=sampled):
+            params, attrs, tri, cam, tex, xf, nbr = own
+            tex = {**tex, **sampled}
+            return draw_into(_Draw(prog, tsize, st, params, attrs, tri, cam, tex, time, xf, nbr),
+                             color, depth)  # fmt: skip
+
+        if len(group) == 1:
+            target, own, _, color, depth = drawn[0]
+            outs = [(target, draw_one(own, color, depth))]
+        else:  # each into a fresh buffer of its base colour
+            outs = _draw_group(draw_one, tsize, [(t, own, b) for t, own, b, _, _ in drawn])
+        for target, out in outs:
+            if target is None:
+                screen = out
+            else:
+                targets[target] = out
     return screen[0], targets
+
+
+def _groups(statics, dyn) -> list[list[int]]:
+    """The passes (indices, in drawing order) in runs, each run drawn as one batch.
+
+    A run is consecutive passes of one shader, size, render states and texture sources,
+    each drawing into a buffer no pass has drawn into before (the screen or a new
+    target), with inputs of the same structure, shapes and dtypes: the portal's scene
+    from two cameras, a cube map's six faces. The whole run is one copy of the draw in
+    the program (`_draw_group`), where each pass compiled its own (about 2 s an opaque
+    draw at 512²). The passes of a run sample the same targets, all written before it:
+    a texture is a "target" source only for the passes after the one that writes it
+    (`_texture_sources`), and those do not draw into a fresh buffer; where an earlier
+    pass of the run would sample it, that pass reads the user's texture ("user"), and
+    the sources differ. Passes that both read a user's texture of a name a later pass
+    writes read it alike, in any order.
+    """
+    runs: list[list[int]] = []
+    batchable = False  # whether the last run began with a pass into a fresh buffer
+    used: set = set()  # the buffers drawn into so far (None: the screen)
+    for i, (_, _, _, target, _) in enumerate(statics):
+        fresh = target not in used
+        used.add(target)
+        if runs and batchable and fresh and _same_draw(statics, dyn, runs[-1][0], i):
+            runs[-1].append(i)
+        else:
+            runs.append([i])
+            batchable = fresh
+    return runs
+
+
+def _base(name: str) -> str:
+    return name[: -len(".depth")] if name.endswith(".depth") else name
+
+
+def _same_draw(statics, dyn, i: int, j: int) -> bool:
+    """Passes i and j: the same shader, size, states and texture sources, and inputs of
+    the same structure, shapes and dtypes (so that they stack)."""
+    if statics[i][:3] != statics[j][:3] or statics[i][4] != statics[j][4]:
+        return False
+    a, ta = jax.tree_util.tree_flatten(dyn[i])
+    b, tb = jax.tree_util.tree_flatten(dyn[j])
+    sig = lambda xs: [(np.shape(x), jnp.result_type(x)) for x in xs]
+    return ta == tb and sig(a) == sig(b)
+
+
+def _draw_group(draw_one, size, drawn):
+    """[(target, (colour (h, w, 4), depth (h, w)))] of several passes of one draw,
+    `drawn` [(target, the pass's own inputs, base colour (4,))], each into a fresh buffer
+    of its base colour and of `size` (w, h) (see `_groups`): one `lax.map` of
+    `draw_one(own inputs, colour, None)` over their stacked inputs. The draw's checks are
+    collected inside the loop's body and raised pass by pass, as for passes drawn in turn."""
+    w, h = size
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *[(own, b) for _, own, b in drawn])
+    messages: list[tuple[str, ...]] = []
+
+    def one(own_base):
+        own, base = own_base
+        with _checks.collecting() as found:  # this body's own checks (see `_checks`)
+            out = draw_one(own, jnp.broadcast_to(base, (h, w, 4)), None)
+        flags, msgs = _checks.as_outputs(found)
+        messages.append(msgs)
+        return out, flags
+
+    (colors, depths), flags = jax.lax.map(one, stacked)
+    for n in range(len(drawn)):
+        for k, msg in enumerate(messages[-1]):
+            colors = _checks.error_if(colors, flags[n, k], msg)
+    return [(t, (colors[n], depths[n])) for n, (t, *_) in enumerate(drawn)]
 
 
 _passes_jit = TieredJit(_passes_impl, (0, 1), state=_checks.MESSAGES)  # see `jaxshade._tiered`

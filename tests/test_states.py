@@ -22,6 +22,7 @@ from jaxshade.effects._rtt import BasicShader, merge_meshes, rotation
 from jaxshade.effects._shadows import ShadowMapping
 
 import jaxshade as js
+from jaxshade import _passes, _render
 
 
 W = H = 16
@@ -538,6 +539,134 @@ def test_gradient_through_two_passes_matches_central_differences():
     fd = np.array([(f(k0 + eps * e)[0] - f(k0 - eps * e)[0]) / (2 * eps) for e in jnp.eye(2)])
     assert np.all(np.abs(grad) > 0.1)
     np.testing.assert_allclose(grad, fd, rtol=2e-3, atol=1e-3)
+
+
+# -- passes of one draw, drawn as one batch ----------------------------------------------
+
+
+def _runs(passes, textures=None) -> list[list[int]]:
+    """The runs of passes `render_passes` draws as one batch each (indices in order)."""
+    statics, dyn = _passes._pass_inputs(passes, SIZE, textures)
+    return _passes._groups(statics, dyn)
+
+
+def test_consecutive_passes_of_one_draw_into_fresh_buffers_are_one_batch():
+    """Which passes are batched (no pixels): one shader, size, states and input shapes,
+    each into a buffer nothing has drawn into yet, consecutive in drawing order."""
+
+    def to(target=None, shader=FLAT, mesh=FULL, **kw):
+        return js.Pass(shader, mesh, target=target, **kw)
+
+    nine = quads(
+        *[(-1 + 0.2 * i, -0.9 + 0.2 * i, -1, 1, 0.0, (1, 1, 1, 1), True) for i in range(9)]
+    )
+    assert _runs([to("a"), to("b", params={"color": SRC}), to()]) == [[0, 1, 2]]
+    assert _runs([to("a"), to("a")]) == [[0], [1]]  # the second draws over the first
+    assert _runs([to(), to(), to("a"), to("b")]) == [[0], [1], [2, 3]]  # the screen twice
+    assert _runs([to("a"), to("b", shader=VCOLOR)]) == [[0], [1]]
+    assert _runs([to("a"), to("b", blending="alpha")]) == [[0], [1]]
+    assert _runs([to("a"), to("b", size=(8, 8))]) == [[0], [1]]
+    assert _runs([to("a"), to("b", mesh=nine)]) == [[0], [1]]  # another size class
+    assert _runs([to("a"), to("b", shader=VCOLOR, priority=1), to("c")]) == [[0], [1, 2]]
+    copy = Copy("t")  # two copies of a target written before them: one batch
+    assert _runs([to("t", priority=1), to("u", copy), to("v", copy)]) == [[0], [1, 2]]
+    # The first copy samples the user's "t" and overwrites it; the second samples that.
+    user = {"t": np.zeros((4, 4, 4), np.float32)}
+    assert _runs([to("t", copy), to("u", copy)], user) == [[0], [1]]
+
+
+def test_a_batch_of_passes_equals_its_draws_one_by_one_in_value_and_gradient():
+    """A lit torus from three cameras, into two targets and the screen (each its own
+    light direction): one draw traced for the three, whose images and gradient equal
+    three `render` calls' (to float32 round-off: two programs, fused differently)."""
+    torus = merge_meshes(
+        [(js.meshes.torus(0.8, 0.3, 12, 8), rotation((1, 0, 0), 1.0), (0.9, 0.6, 0.3))]
+    )
+    lit = BasicShader((-0.3, -0.5, -1.0), 0.2)
+    eyes = ((0.0, 0.5, 3.0), (2.0, 1.0, 2.0), (-1.5, -0.5, 2.5))
+    cams = [js.Camera.look_at(eye=e) for e in eyes]
+    size, bg = (20, 18), (0.1, 0.2, 0.3, 1.0)
+    weights = jnp.asarray(np.random.default_rng(3).uniform(0.5, 1.5, (3, 18, 20, 4)))
+    turn = jnp.array([[0.0, 0.0, 0.0], [0.3, 0.0, 0.0], [0.0, -0.4, 0.2]])
+
+    def batched(light):
+        params = [{"light direction": light + d} for d in turn]
+        passes = [
+            js.Pass(lit, torus, cams[0], target="a", clear=bg, params=params[0]),
+            js.Pass(lit, torus, cams[1], target="b", clear=bg, params=params[1]),
+            js.Pass(lit, torus, cams[2], params=params[2]),
+        ]
+        screen, targets = js.render_passes(passes, size, bg, return_targets=True)
+        imgs = jnp.stack([targets["a"][0], targets["b"][0], screen])
+        return jnp.sum(imgs * weights), imgs
+
+    def one_by_one(light):
+        imgs = jnp.stack([
+            js.render(lit, torus, c, size, {"light direction": light + d}, background=bg)
+            for c, d in zip(cams, turn, strict=True)
+        ])  # fmt: skip
+        return jnp.sum(imgs * weights), imgs
+
+    light = jnp.array([-0.3, -0.5, -1.0])
+    before = _render.TRACES["render"]
+    (_, imgs), grad = jax.jit(jax.value_and_grad(batched, has_aux=True))(light)
+    assert _render.TRACES["render"] - before == 1  # one draw for the three passes
+    (_, ref), ref_grad = jax.jit(jax.value_and_grad(one_by_one, has_aux=True))(light)
+    imgs, ref = np.asarray(imgs), np.asarray(ref)
+    for k in range(3):  # each view is its own: the torus is there, seen differently
+        assert (np.abs(imgs[k] - np.asarray(bg)).max(-1) > 0.05).sum() > 40
+        assert np.abs(imgs[k] - imgs[k - 1]).max() > 0.1
+    np.testing.assert_allclose(imgs, ref, rtol=0, atol=5e-5)
+    assert np.abs(np.asarray(ref_grad)).max() > 1.0
+    np.testing.assert_allclose(grad, ref_grad, rtol=1e-4, atol=1e-3)
+
+
+def test_a_batch_of_blended_passes_gives_each_pass_its_own_gradient():
+    """Two full-screen quads of colours c1 and c2 alpha-blended over DST, batched into
+    targets "a" and "b" (the one-pass compositor's scan inside the batch's loop): the
+    gradient of a weighted sum equals its closed form, out = c c.a + DST (1 - c.a) in
+    every channel, each colour seeing only its own target's weights."""
+    rng = np.random.default_rng(5)
+    w = jnp.asarray(rng.uniform(0.5, 1.5, (2, H, W, 4)), jnp.float32)
+
+    def loss(c1, c2):
+        passes = [
+            js.Pass(FLAT, FULL, target=t, params={"color": c}, blending="alpha",
+                    depth_write=False, clear=DST, antialias=False)
+            for t, c in (("a", c1), ("b", c2))
+        ]  # fmt: skip
+        assert _runs(passes) == [[0, 1]]
+        _, targets = js.render_passes(passes, SIZE, return_targets=True)
+        return jnp.sum(w[0] * targets["a"][0]) + jnp.sum(w[1] * targets["b"][0])
+
+    c1, c2 = np.array([0.2, 0.4, 0.6, 0.5], np.float32), np.array([0.7, 0.1, 0.3, 0.8], np.float32)
+    grads = jax.grad(loss, argnums=(0, 1))(c1, c2)
+    for c, wk, g in zip((c1, c2), np.asarray(w), grads, strict=True):
+        jac = np.diag(np.full(4, c[3]))  # d out / d c: c.a on the diagonal ...
+        jac[:, 3] += c - DST  # ... and c - DST along c.a (so 2 c.a - DST.a for alpha)
+        np.testing.assert_allclose(g, wk.sum((0, 1)) @ jac, rtol=1e-4)
+
+
+def test_a_batch_raises_the_fragment_budget_of_any_of_its_passes():
+    """Two blended quads batched into two targets, with a budget of 256 fragments (16
+    pairs): a small quad's 8 pairs fit, the full screen's 32 do not, in either order."""
+    small = quads((-0.25, 0.25, -0.25, 0.25, 0.0, (0.2, 0.4, 0.6, 0.5), True))
+
+    def draw(mesh, target):
+        return js.Pass(VCOLOR, mesh, target=target, blending="alpha", depth_write=False,
+                       clear=DST, max_fragments=256, antialias=False)  # fmt: skip
+
+    fits = [draw(small, "a"), draw(small, "b")]
+    assert _runs(fits) == [[0, 1]]
+    _, targets = js.render_passes(fits, SIZE, return_targets=True)
+    over = SRC * SRC[3] + DST * (1 - SRC[3])
+    for name in "ab":
+        img, quad = np.asarray(targets[name][0]), inside(-0.25, 0.25, -0.25, 0.25)
+        np.testing.assert_allclose(img, np.where(quad[..., None], over, DST), atol=1e-6)
+    for order in ([small, FULL], [FULL, small]):
+        assert _runs([draw(order[0], "a"), draw(order[1], "b")]) == [[0, 1]]
+        with pytest.raises(RuntimeError, match=r"more than max_fragments=256 fragments"):
+            js.render_passes([draw(order[0], "a"), draw(order[1], "b")], SIZE)
 
 
 # -- errors ------------------------------------------------------------------------------
