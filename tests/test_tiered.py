@@ -23,9 +23,16 @@ CAM = js.Camera.look_at(eye=(0.4, 0.5, 2.6))
 @pytest.fixture
 def tiers(monkeypatch, tmp_path):
     """Tiers on, a persistent cache of this test's own, a fresh tiered draw function."""
+    from jax._src import compilation_cache
+
     monkeypatch.setenv("JAXSHADE_TIERED", "1")
     old_dir = jax.config.jax_compilation_cache_dir  # pyright: ignore[reportAttributeAccessIssue]
     jax.config.update("jax_compilation_cache_dir", str(tmp_path))
+    # JAX reads the directory once, at its first compile, and keeps whether it uses a
+    # cache: dropped, so that its cache is this directory whatever ran before in the
+    # process (a worker that had opened another one answered a compile from there, and
+    # nothing was written here).
+    compilation_cache.reset_cache()
     monkeypatch.setattr(_render, "_render_jit", _fresh_render_jit())
     monkeypatch.setattr(_passes, "_passes_jit", _fresh_passes_jit())
     # The optimised tier with fusion emitters on whatever the process's XLA_FLAGS, so that
@@ -34,6 +41,7 @@ def tiers(monkeypatch, tmp_path):
     yield tmp_path
     _tiered.wait()
     jax.config.update("jax_compilation_cache_dir", old_dir)
+    compilation_cache.reset_cache()
 
 
 def _fresh_render_jit():
@@ -217,9 +225,11 @@ def test_a_loaded_draw_still_raises_its_checks(tiers, monkeypatch):
     mesh, *_ = soup(40, seed=5)
     p = js.Pass(VCOLOR, mesh, blending="additive", depth_write=False, antialias=False,
                 max_fragments=16)  # fmt: skip
+    saved = _tiered.COUNTS["saved"]
     with pytest.raises(RuntimeError, match=r"more than max_fragments=16 fragments"):
         js.render_passes([p], (21, 15))
     _tiered.wait()
+    assert _tiered.COUNTS["saved"] == saved + 1  # the quick executable, with its messages
     _passes._passes_jit = _fresh_passes_jit()
     monkeypatch.setattr(_checks, "_MESSAGES", {})  # a new process: nothing traced
     counts = dict(_tiered.COUNTS)
