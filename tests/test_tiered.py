@@ -25,6 +25,7 @@ def tiers(monkeypatch, tmp_path):
     """Tiers on, a persistent cache of this test's own, a fresh tiered draw function."""
     from jax._src import compilation_cache
 
+    _tiered.wait()  # an earlier test's background compiles and saves: not into this one's
     monkeypatch.setenv("JAXSHADE_TIERED", "1")
     old_dir = jax.config.jax_compilation_cache_dir  # pyright: ignore[reportAttributeAccessIssue]
     jax.config.update("jax_compilation_cache_dir", str(tmp_path))
