@@ -104,7 +104,7 @@ def _texture_sources(ordered: list[Pass], user: Mapping[str, Any]) -> list[dict[
     for p in ordered:
         sources = {}
         for tex in _program(p.shader).textures:
-            base = tex[: -len(".depth")] if tex.endswith(".depth") else tex
+            base = texture_target(tex)
             if base in done:
                 sources[tex] = "target"
             elif tex in user:
@@ -201,25 +201,13 @@ def _draw_passes(statics, size, dyn, bg, time):
     screen = (jnp.broadcast_to(bg, (h_img, w_img, 4)), None)
     targets: dict[str, tuple[jax.Array, jax.Array]] = {}
     for group in _groups(statics, dyn):
-        drawn = []  # per pass: (target, its own inputs, its base colour, colour, depth)
-        for i in group:
-            _, tsize, _, target, src = statics[i]
-            params, attrs, tri, cam, tex, xf, clear, nbr = dyn[i]
-            if target is None:
-                color, depth = screen
-            elif target in targets:
-                color, depth = targets[target]
-            else:
-                color, depth = jnp.broadcast_to(clear, (tsize[1], tsize[0], 4)), None
-            base = bg if target is None else clear
-            drawn.append((target, (params, attrs, tri, cam, tex, xf, nbr), base, color, depth))
+        prog, tsize, st, _, src = statics[group[0]]
         # The targets they sample: the same for every pass of a run (`_groups`).
         sampled = {}
-        for name, kind in statics[group[0]][4]:
+        for name, kind in src:
             if kind == "target":
-                col, dep = targets[_base(name)]
+                col, dep = targets[texture_target(name)]
                 sampled[name] = _as_texture(dep) if name.endswith(".depth") else col
-        prog, tsize, st = statics[group[0]][:3]
 
         def draw_one(own, color, depth, prog=prog, tsize=tsize, st=st, sampled=sampled):
             params, attrs, tri, cam, tex, xf, nbr = own
@@ -227,11 +215,21 @@ def _draw_passes(statics, size, dyn, bg, time):
             return draw_into(_Draw(prog, tsize, st, params, attrs, tri, cam, tex, time, xf, nbr),
                              color, depth)  # fmt: skip
 
+        # Per pass: its own inputs (all but `clear`) and its destination.
+        owns = [(*dyn[i][:6], dyn[i][7]) for i in group]
+        dests = [statics[i][3] for i in group]
         if len(group) == 1:
-            target, own, _, color, depth = drawn[0]
-            outs = [(target, draw_one(own, color, depth))]
-        else:  # each into a fresh buffer of its base colour
-            outs = _draw_group(draw_one, tsize, [(t, own, b) for t, own, b, _, _ in drawn])
+            target, clear = dests[0], dyn[group[0]][6]
+            if target is None:
+                color, depth = screen
+            elif target in targets:
+                color, depth = targets[target]
+            else:
+                color, depth = jnp.broadcast_to(clear, (tsize[1], tsize[0], 4)), None
+            outs = [(target, draw_one(owns[0], color, depth))]
+        else:  # each into a fresh buffer of its base colour: the background or `clear`
+            bases = [bg if t is None else dyn[i][6] for t, i in zip(dests, group, strict=True)]
+            outs = _draw_group(draw_one, tsize, dests, owns, bases)
         for target, out in outs:
             if target is None:
                 screen = out
@@ -269,7 +267,8 @@ def _groups(statics, dyn) -> list[list[int]]:
     return runs
 
 
-def _base(name: str) -> str:
+def texture_target(name: str) -> str:
+    """The render target a sampled texture name reads: "t" for "t" and "t.depth"."""
     return name[: -len(".depth")] if name.endswith(".depth") else name
 
 
@@ -284,14 +283,14 @@ def _same_draw(statics, dyn, i: int, j: int) -> bool:
     return ta == tb and sig(a) == sig(b)
 
 
-def _draw_group(draw_one, size, drawn):
-    """[(target, (colour (h, w, 4), depth (h, w)))] of several passes of one draw,
-    `drawn` [(target, the pass's own inputs, base colour (4,))], each into a fresh buffer
-    of its base colour and of `size` (w, h) (see `_groups`): one `lax.map` of
-    `draw_one(own inputs, colour, None)` over their stacked inputs. The draw's checks are
+def _draw_group(draw_one, size, dests, owns, bases):
+    """[(target, (colour (h, w, 4), depth (h, w)))] of several passes of one draw, drawing
+    into `dests` with their own inputs `owns`, each into a fresh buffer of `size` (w, h)
+    filled with its base colour (`bases`, (4,) each; see `_groups`): one `lax.map` of
+    `draw_one(own inputs, colour, None)` over the stacked inputs. The draw's checks are
     collected inside the loop's body and raised pass by pass, as for passes drawn in turn."""
     w, h = size
-    stacked = jax.tree.map(lambda *x: jnp.stack(x), *[(own, b) for _, own, b in drawn])
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *zip(owns, bases, strict=True))
     messages: list[tuple[str, ...]] = []
 
     def one(own_base):
@@ -303,10 +302,10 @@ def _draw_group(draw_one, size, drawn):
         return out, flags
 
     (colors, depths), flags = jax.lax.map(one, stacked)
-    for n in range(len(drawn)):
+    for n in range(len(dests)):
         for k, msg in enumerate(messages[-1]):
             colors = _checks.error_if(colors, flags[n, k], msg)
-    return [(t, (colors[n], depths[n])) for n, (t, *_) in enumerate(drawn)]
+    return [(t, (colors[n], depths[n])) for n, t in enumerate(dests)]
 
 
 _passes_jit = TieredJit(_passes_impl, (0, 1), state=_checks.MESSAGES)  # see `jaxshade._tiered`

@@ -1245,11 +1245,12 @@ def _parse_scene(x, path: str, shaders: list[LoadedShader]) -> dict:
         return sc
     raw = _list(d["passes"], f"{path}.passes", 1, LIMITS["passes"])
     passes = [_parse_pass(p, f"{path}.passes[{i}]", shaders, mesh_at) for i, p in enumerate(raw)]
+    from ._passes import texture_target
+
     targets = {p.target for p in passes if p.target is not None}
     for i, p in enumerate(passes):
         for tex in p.shader.program.textures:
-            base = tex[: -len(".depth")] if tex.endswith(".depth") else tex
-            if tex not in textures and base not in targets:
+            if tex not in textures and texture_target(tex) not in targets:
                 raise _err(f"{path}.passes[{i}]", f"its shader samples texture {tex!r}, which no "
                            f"pass writes and {path}.textures does not give")  # fmt: skip
     sc["passes"] = passes
